@@ -7,7 +7,20 @@ from typing import Iterable, Iterator
 import zenoh
 
 from pipescan.errors import PipescanError
-from schemas.keys import alive_key, archive_key
+from schemas.keys import ROOT, alive_key, archive_key
+
+
+def archive_prefix(robot: str, name: str = "") -> str:
+    """Key prefix of an archive's history queryable: the unnamed archive answers on
+    pipescan/<robot>/archive/<stream>, a named one (a deployment runs one on the robot and one on
+    the base station) on pipescan/<robot>/archives/<name>/<stream>, so a query reaches the archive
+    it names and no other."""
+    return archive_key(robot) if not name else f"{ROOT}/{robot}/archives/{name}"
+
+
+def archive_alive_key(robot: str, name: str = "") -> str:
+    """The liveliness token that says this archive is up (the unnamed one: the archiver service's)."""
+    return alive_key(robot, "archiver") if not name else f"{ROOT}/{robot}/archives/{name}"
 
 
 class ArchiveError(PipescanError):
@@ -15,17 +28,18 @@ class ArchiveError(PipescanError):
 
 
 class ArchiveClient:
-    def __init__(self, session: zenoh.Session, robot: str, timeout_s: float = 30.0) -> None:
+    def __init__(self, session: zenoh.Session, robot: str, timeout_s: float = 30.0, archive: str = "") -> None:
         self.session = session
         self.robot = robot
         self.timeout_s = timeout_s
+        self.archive = archive  # which archive to ask ('': the unnamed one)
 
     def available(self, wait_s: float = 1.5) -> bool:
         """Is an archiver of this robot running (its liveliness token is up)? A session that has
         just opened may not know the tokens yet, so ask a few times within `wait_s`."""
         deadline = time.monotonic() + wait_s
         while True:
-            replies = self.session.liveliness().get(alive_key(self.robot, "archiver"), timeout=wait_s)
+            replies = self.session.liveliness().get(archive_alive_key(self.robot, self.archive), timeout=wait_s)
             if any(r.ok is not None for r in replies):
                 return True
             if time.monotonic() >= deadline:
@@ -39,7 +53,7 @@ class ArchiveClient:
         streams = list(streams)
         if not streams:
             return
-        key = archive_key(self.robot) + (f"/{streams[0]}" if len(streams) == 1 else "")
+        key = archive_prefix(self.robot, self.archive) + (f"/{streams[0]}" if len(streams) == 1 else "")
         params: dict[str, str] = {}
         if len(streams) > 1:
             params["streams"] = ",".join(streams)

@@ -59,7 +59,9 @@ class ArchiveRestorer:
     def __init__(self, node: "ServiceNode") -> None:
         assert node.bus is not None and node.host is not None
         self.node = node
-        self.client = ArchiveClient(node.bus.session, node.config.robot, node.config.restore_timeout_s)
+        # which archive: the site names its side's own (a robot service restores from the robot's)
+        self.client = ArchiveClient(node.bus.session, node.config.robot, node.config.restore_timeout_s,
+                                    archive=getattr(node.config, "restore_archive", ""))
         self.stats = RestoreStats()
         self.catching_up: set[str] = set()
 

@@ -130,7 +130,8 @@ class ArchiveCore:
     last_seq: dict[str, int] = field(default_factory=dict)
     non_canonical: int = 0  # JSON that is valid but not our codec's bytes: replays would differ
 
-    def accept(self, stream: str, payload: bytes) -> tuple[Message, list[ArchiveRecord]]:
+    def accept(self, stream: str, payload: bytes, check_seq: bool = True) -> tuple[Message, list[ArchiveRecord]]:
+        """`check_seq` False: the caller orders the stream itself (gaps.GapFiller)."""
         try:
             model = model_for_stream(stream)
         except KeyError:
@@ -138,7 +139,7 @@ class ArchiveCore:
         message = decode(payload, model)
         # Health is paced by the wall clock and restarts its sequence with its service: only data
         # streams must be gap-free and unique.
-        if not stream.startswith(HEALTH_PREFIX + "/"):
+        if check_seq and not stream.startswith(HEALTH_PREFIX + "/"):
             prev = self.last_seq.get(stream)
             if prev is not None and message.seq <= prev:
                 raise RejectedMessage("duplicate", f"{stream}: seq {message.seq} after {prev}")

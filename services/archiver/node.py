@@ -4,6 +4,11 @@
     writes       settings.path (segments recording.mcap, recording-0001.mcap, ...)
     answers      pipescan/<robot>/archive/<stream>?from_ns=..;to_ns=..;after_seq=..;to_seq=..;last
                  pipescan/<robot>/archive?streams=a,b,c;...   (several streams, merged by stamp)
+                 (a named archive, `archive: robot`: pipescan/<robot>/archives/robot/... instead,
+                 with its own liveliness token pipescan/<robot>/archives/robot)
+    fills        with `fill_from: robot`, a range of seqs missing from a stream (gaps.py) is fetched
+                 from that archive on a worker thread; the stream's later messages wait for it, so
+                 every stream is written once and in seq order
 
 A reply carries a batch of lines `<stream>\\t<message JSON>\\n` with the batch number as its
 attachment; the last reply's attachment is `end:<messages>`, so a client can tell a complete
@@ -12,6 +17,7 @@ answer from a cut one. Queries are answered on a worker thread; the writer is sh
 """
 from __future__ import annotations
 
+import queue
 import threading
 import time
 from pathlib import Path
@@ -19,16 +25,20 @@ from typing import Any, ClassVar
 
 from pipescan.errors import RejectedMessage
 from pipescan.runtime import ServiceNode
-from schemas.keys import archive_key
+from replay.history import archive_alive_key, archive_prefix
 
+from .gaps import FetchRequest, GapFiller, Offer
 from .writer import RecordingInfo, RecordingWriter, existing_segments
 
 REPLY_BATCH_BYTES = 256 * 1024
+# inbox keys of what the fetch worker hands the main thread (never a Zenoh key: no "pipescan/")
+FILL_KEY = "archive-fill"
+FILL_DONE_KEY = "archive-fill-done"
 
 
-def parse_query(key: str, parameters: dict[str, str], robot: str) -> dict[str, Any]:
+def parse_query(key: str, parameters: dict[str, str], robot: str, archive: str = "") -> dict[str, Any]:
     """Pure: a history query's key and parameters -> what to read. Raises ValueError."""
-    prefix = archive_key(robot)
+    prefix = archive_prefix(robot, archive)
     rest = key[len(prefix):].lstrip("/") if key.startswith(prefix) else ""
     streams = [s for s in parameters.get("streams", "").split(",") if s]
     if rest:
@@ -81,6 +91,15 @@ class Node(ServiceNode):
         self._queryable = None
         self._query_thread: threading.Thread | None = None
         self.queries_answered = 0
+        s = config.settings
+        self.filler = GapFiller(s.fill_streams, max_held=s.fill_max_held, max_attempts=s.fill_max_attempts,
+                                fill_from_zero=s.fill_from_zero) if s.fill_from else None
+        self._fetches: queue.SimpleQueue[tuple[float, FetchRequest]] = queue.SimpleQueue()
+        self._fetch_thread: threading.Thread | None = None
+        self._fetch_stop = threading.Event()
+        self._gap_since: dict[str, float] = {}
+        self._expected: dict[str, int] = {}
+        self._archive_token = None
 
     # -- life cycle ------------------------------------------------------------------------------
     def on_start(self) -> None:
@@ -97,16 +116,40 @@ class Node(ServiceNode):
         if before:
             self.log.warning("kept_earlier_segments", segments=[str(p) for p in before],
                              writing=str(self.writer.path))
+            if self.filler is not None:
+                self._seed_filler(before)
+        assert self.bus is not None
         if s.serve_history:
-            assert self.bus is not None
-            # complete: it answers the whole archive key space, so a query goes to the nearest
-            # archiver only (a deployment may run one on the robot and one on the base station)
-            self._queryable = self.bus.session.declare_queryable(f"{archive_key(self.config.robot)}/**",
-                                                                 complete=True)
+            # complete: it answers the whole key space of its archive (a named archive has its own,
+            # so the robot's and the base station's archivers never answer for each other)
+            self._queryable = self.bus.session.declare_queryable(
+                f"{archive_prefix(self.config.robot, s.archive)}/**", complete=True)
             self._query_thread = threading.Thread(target=self._serve, name="archive-queries", daemon=True)
             self._query_thread.start()
+        if s.archive:
+            # after the queryable: whoever sees the token can ask at once
+            self._archive_token = self.bus.session.liveliness().declare_token(
+                archive_alive_key(self.config.robot, s.archive))
+        if self.filler is not None:
+            self._fetch_thread = threading.Thread(target=self._fetch_worker, name="archive-fill", daemon=True)
+            self._fetch_thread.start()
         self.log.info("recording", path=str(self.writer.path), chunk_max_bytes=s.chunk_max_bytes,
-                      chunk_max_age_s=s.chunk_max_age_s, flush_interval_s=s.flush_interval_s)
+                      chunk_max_age_s=s.chunk_max_age_s, flush_interval_s=s.flush_interval_s,
+                      archive=s.archive, fill_from=s.fill_from)
+
+    def _seed_filler(self, paths: list[Path]) -> None:
+        """A restarted archiver: what its predecessor wrote is not missing."""
+        from replay.recording import Recording
+
+        assert self.filler is not None
+        last: dict[str, tuple[int, int]] = {}
+        for path in paths:
+            for m in Recording(path).iter_file_order():
+                if self.filler.tracks(m.topic) and m.seq >= last.get(m.topic, (-1, 0))[0]:
+                    last[m.topic] = (m.seq, m.stamp_ns)
+        for stream, (seq, stamp) in last.items():
+            self.filler.seed(stream, seq, stamp)
+        self.log.info("fill_seeded", last_seq=[f"{k}:{v[0]}" for k, v in sorted(last.items())])
 
     def _segment_opened(self, path: Path) -> None:
         if path not in self.history_paths:
@@ -116,6 +159,14 @@ class Node(ServiceNode):
     def on_raw(self, key: str, stream: str, payload: bytes) -> None:
         host = self.host
         assert host is not None and self.writer is not None
+        filler = self.filler
+        if filler is not None:
+            if key == FILL_DONE_KEY:
+                self._apply(filler.fetch_done(stream, payload == b"1"), stream)
+                return
+            if key == FILL_KEY or filler.tracks(stream):
+                self._offer(key, stream, payload)
+                return
         try:
             with self.lock:
                 had_pending = bool(self.writer.pending)
@@ -132,7 +183,113 @@ class Node(ServiceNode):
         self._flush_if_old()
 
     def on_idle(self) -> None:
+        if self.filler is not None:
+            self._check_gaps()
         self._flush_if_old()
+
+    # -- gap filling (main thread; the fetches run on the worker) ---------------------------------
+    def _offer(self, key: str, stream: str, payload: bytes) -> None:
+        host = self.host
+        assert host is not None and self.writer is not None and self.filler is not None
+        try:
+            message, records = self.writer.core.accept(stream, payload, check_seq=False)
+        except RejectedMessage as rej:
+            host.reject(rej.reason, key=key, detail=rej.detail)
+            return
+        origin = "fetch" if key == FILL_KEY else "live"
+        offer = self.filler.offer(stream, message.seq, message.stamp_ns, records, origin)
+        if offer.status == "duplicate":
+            host.reject("duplicate", key=key, detail=f"{stream}: seq {message.seq} again")
+            return
+        if offer.status == "overlap":
+            return  # a copy of a recovered message: counted by the filler
+        host.count(host.messages_in, stream)
+        host.newest_in_ns = max(host.newest_in_ns, message.stamp_ns)
+        host.watermark_ns = host.newest_in_ns
+        if offer.status == "late":
+            self.log.warning("gap_message_late", stream=stream, seq=message.seq, origin=origin)
+        self._apply(offer, stream)
+
+    def _apply(self, offer: Offer, stream: str) -> None:
+        """Write what the filler released, start the fetches it asked for."""
+        host = self.host
+        assert host is not None and self.writer is not None and self.filler is not None
+        if offer.write:
+            with self.lock:
+                for records in offer.write:
+                    had_pending = bool(self.writer.pending)
+                    self.writer.append_records(records)
+                    if not had_pending and self.writer.pending:
+                        self._chunk_opened_wall = time.monotonic()
+            host.last_seq_in[stream] = self.filler.last_written(stream)
+        now = time.monotonic()
+        for request in offer.fetch:
+            if request.attempt == 1:
+                self._gap_since.setdefault(request.stream, now)
+                self.log.warning("gap_seen", stream=request.stream, after_seq=request.after_seq,
+                                 to_seq=request.to_seq, fetch_from=self.config.settings.fill_from)
+            delay = 0.0 if request.attempt == 1 else self.config.settings.fill_retry_s
+            self._fetches.put((now + delay, request))
+
+    def _check_gaps(self) -> None:
+        assert self.filler is not None
+        # the tail: a publisher's final health says how far its streams went
+        with self._status_lock:
+            finals = [dict(h.last_seq_out) for h in self._final.values()]
+        for last_seq_out in finals:
+            for stream, last in last_seq_out.items():
+                if self.filler.tracks(stream) and last > self._expected.get(stream, -1):
+                    self._expected[stream] = last
+                    self._apply(self.filler.expect(stream, last), stream)
+        open_gaps = self.filler.open_gaps()
+        now = time.monotonic()
+        for stream in list(self._gap_since):
+            if stream not in open_gaps:
+                since = self._gap_since.pop(stream)
+                self.log.info("gap_closed", stream=stream, after_s=round(now - since, 2),
+                              recovered=self.filler.per_stream.get(stream, {}).get("recovered", 0))
+            elif now - self._gap_since[stream] > self.config.settings.fill_max_hold_s:
+                first, last = open_gaps[stream]
+                self.log.warning("gap_given_up", stream=stream, missing_from=first, missing_to=last,
+                                 reason="fill_max_hold_s")
+                del self._gap_since[stream]
+                self._apply(self.filler.give_up(stream), stream)
+
+    def _fetch_worker(self) -> None:
+        from replay.history import ArchiveClient, ArchiveError
+
+        assert self.bus is not None
+        s = self.config.settings
+        client = ArchiveClient(self.bus.session, self.config.robot, timeout_s=s.fill_timeout_s, archive=s.fill_from)
+        while not self._fetch_stop.is_set():
+            try:
+                not_before, request = self._fetches.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            while time.monotonic() < not_before and not self._fetch_stop.is_set():
+                time.sleep(0.05)
+            if self._fetch_stop.is_set():
+                break
+            t0 = time.monotonic()
+            got = 0
+            complete = False
+            error = ""
+            try:
+                for stream, data in client.query([request.stream], from_ns=request.from_ns, to_ns=request.to_ns,
+                                                 after_seq=request.after_seq, to_seq=request.to_seq):
+                    if stream == request.stream:
+                        self.inbox.put((FILL_KEY, stream, data))
+                        got += 1
+                complete = True
+            except ArchiveError as exc:
+                error = str(exc)
+            except Exception as exc:  # a Zenoh error on a dying link: the gap is tried again
+                error = f"{type(exc).__name__}: {exc}"
+            self.inbox.put((FILL_DONE_KEY, request.stream, b"1" if complete else b"0"))
+            (self.log.info if complete else self.log.warning)(
+                "gap_fetch", stream=request.stream, after_seq=request.after_seq, to_seq=request.to_seq,
+                attempt=request.attempt, messages=got, complete=complete, seconds=round(time.monotonic() - t0, 2),
+                error=error)
 
     def _flush_if_old(self) -> None:
         """Wall-clock backstop of the chunk age: data must not wait in memory while sensor time stalls."""
@@ -146,6 +303,21 @@ class Node(ServiceNode):
             self._chunk_opened_wall = None
 
     def on_stop(self) -> None:
+        self._fetch_stop.set()
+        if self._fetch_thread is not None:
+            self._fetch_thread.join(timeout=5)
+        if self.filler is not None:
+            # what still waits behind an open gap is written now; the gap is counted as given up
+            open_gaps = self.filler.open_gaps()
+            if open_gaps:
+                self.log.warning("gaps_open_at_stop", gaps={k: list(v) for k, v in open_gaps.items()})
+            held = self.filler.release_all()
+            with self.lock:
+                for records in held:
+                    self.writer.append_records(records)  # type: ignore[union-attr]
+            self.log.info("gap_fill_summary", **self.filler.stats.as_dict(), per_stream=self.filler.per_stream)
+        if self._archive_token is not None:
+            self._archive_token.undeclare()
         if self._queryable is not None:
             self._queryable.undeclare()
         if self._query_thread is not None:
@@ -161,9 +333,16 @@ class Node(ServiceNode):
         w = self.writer
         if w is None:
             return {}
-        return {"queue_depth": len(w.pending),
-                "counters": {"file": w.path.name, "chunks": w.chunks_written, "written": w.messages_written,
-                             "non_canonical": w.core.non_canonical, "queries": self.queries_answered}}
+        counters = {"file": w.path.name, "chunks": w.chunks_written, "written": w.messages_written,
+                    "non_canonical": w.core.non_canonical, "queries": self.queries_answered}
+        depth = len(w.pending)
+        if self.filler is not None:
+            # gaps seen, messages recovered, gaps still open (and what they hold back)
+            counters.update({f"fill_{k}": v for k, v in self.filler.stats.as_dict().items()})
+            counters["fill_gaps_open"] = len(self.filler.open_gaps())
+            counters["fill_held"] = self.filler.held_count()
+            depth += self.filler.held_count()
+        return {"queue_depth": depth, "counters": counters}
 
     # -- history queries ---------------------------------------------------------------------------
     def _serve(self) -> None:
@@ -186,7 +365,7 @@ class Node(ServiceNode):
     def _answer(self, query) -> None:
         params = {k: v for k, v in dict(query.parameters).items()}
         try:
-            parsed = parse_query(str(query.key_expr), params, self.config.robot)
+            parsed = parse_query(str(query.key_expr), params, self.config.robot, self.config.settings.archive)
         except ValueError as exc:
             query.reply_err(str(exc).encode())
             return

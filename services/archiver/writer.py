@@ -285,6 +285,10 @@ class RecordingWriter:
         """Append bytes already validated elsewhere (a replay copying its input stream)."""
         self._append([ArchiveRecord(stream, stamp_ns, seq, payload)])
 
+    def append_records(self, records: list[ArchiveRecord]) -> None:
+        """Append the records of one message that ArchiveCore.accept has already validated."""
+        self._append(records)
+
     def _append(self, records: list[ArchiveRecord]) -> None:
         self.order.assign(records)
         close = False

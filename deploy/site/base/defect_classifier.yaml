@@ -10,5 +10,6 @@ bus:
     history_max_age_s: 300
     cache_samples: 20000
 health_period_s: 1.0
+restore_archive: base            # state from the log: this side's own archive
 drain_timeout_s: 10.0
 settings: {}                      # the service's own settings; defaults from services/defect_classifier/config.py

@@ -10,4 +10,5 @@ bus:
     cache_samples: 20000          # per stream: 200 s of IMU at 100 Hz
 health_period_s: 1.0
 drain_timeout_s: 10.0
-settings: {}                      # the service's own settings; defaults from services/archiver/config.py
+settings:                         # the service's own settings; defaults from services/archiver/config.py
+  archive: robot                  # its own queryable and token: pipescan/<robot>/archives/robot

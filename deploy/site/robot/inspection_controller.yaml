@@ -9,5 +9,6 @@ bus:
     subscribe: ["analysis/rescan"]
     cache_samples: 20000          # per stream: 200 s of IMU at 100 Hz
 health_period_s: 1.0
+restore_archive: robot           # state from the log: this side's own archive
 drain_timeout_s: 10.0
 settings: {}                      # the service's own settings; defaults from services/inspection_controller/config.py
