@@ -39,6 +39,9 @@ class ServiceConfig(BaseModel, Generic[S]):
     log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="structured log lines on stderr")
     restore_timeout_s: float = Field(
         30.0, ge=0, description="at start, rebuild state from the archive's history (0 = never)")
+    restore_archive: str = Field(
+        "", pattern=r"^[A-Za-z0-9_-]*$", description="the archive to restore from: the name of a named "
+        "archiver (its `archive` setting, e.g. 'robot'), or '' for the unnamed one")
     settings: S
 
 
