@@ -315,6 +315,13 @@ def analyse(run: Path, name: str, plan: dict | None, armed_wall: float, killed: 
     base_seqs = _seqs(run / "base.mcap", CROSSING)
     base_arch = next((e for e in _json_lines(run / "logs" / "base" / "archiver.log") if e.get("event") == "stopped"), {})
     robot_arch = next((e for e in _json_lines(run / "logs" / "robot" / "archiver.log") if e.get("event") == "stopped"), {})
+    # what the base archiver fetched from the robot archive (services/archiver/gaps.py)
+    base_fill = next((e for e in _json_lines(run / "logs" / "base" / "archiver.log")
+                      if e.get("event") == "gap_fill_summary"), {})
+    base_gaps = [{k: e.get(k) for k in ("event", "stream", "after_seq", "to_seq", "attempt", "messages", "complete",
+                                         "seconds", "error", "missing_from", "missing_to")}
+                 for e in _json_lines(run / "logs" / "base" / "archiver.log")
+                 if e.get("event") in ("gap_seen", "gap_fetch", "gap_given_up", "gaps_open_at_stop")]
     windows = [(armed_wall + f["at_s"], armed_wall + f["at_s"] + f["duration_s"], f["kind"])
                for f in (plan or {}).get("faults", []) if f["kind"] in ("partition", "stall")]
     w_robot = json.loads((run / "watch-robot.json").read_text())["arrivals"]
@@ -334,7 +341,10 @@ def analyse(run: Path, name: str, plan: dict | None, armed_wall: float, killed: 
         recovered = [q for q in inside if q in first_arrival and first_arrival[q] > next(
             b for a, b, _ in windows if a <= published_at[q] <= b)]
         waits = [first_arrival[q] - t for q, t in published_at.items() if q in first_arrival]
+        fill = base_fill.get("per_stream", {}).get(s, {})
         streams[s] = {
+            "archive_recovered": fill.get("recovered", 0), "archive_gaps": fill.get("gaps_seen", 0),
+            "archive_missing_given_up": fill.get("missing_given_up", 0),
             "sent": len(sent), "sent_contiguous": sent == list(range(len(sent))),
             "received": len(got), "lost": len(set(sent) - set(got)), "extra": len(set(got) - set(sent)),
             "in_order": all(b > a for a, b in zip(got, got[1:])),
@@ -353,7 +363,9 @@ def analyse(run: Path, name: str, plan: dict | None, armed_wall: float, killed: 
     return {
         "run": name, "plan": plan, "timing": timing, "killed": killed, "supervisor_rc": supervisor_rc,
         "streams": streams, "duplicates_rejected_by_base_archiver": dup_total,
-        "base_archiver_rejected": base_arch.get("rejected", {}), "robot_archiver_rejected": robot_arch.get("rejected", {}),
+        "base_archiver_rejected": base_arch.get("rejected", {}),
+        "base_archiver_fill": {k: v for k, v in base_fill.items() if k not in ("event", "per_stream", "service", "t")},
+        "base_archiver_gap_events": base_gaps, "robot_archiver_rejected": robot_arch.get("rejected", {}),
         "barrier_events": [e for e in controller if e.get("event") in ("barrier", "barrier_timeout")],
         "restore_events": restored,
         "robot_digests": digest_table(stream_digests(run / "robot.mcap", (*CROSSING, *[d for d in DERIVED if d not in CROSSING]))),
@@ -396,11 +408,11 @@ def table(result: dict) -> str:
     """Per stream; `dup` counts second arrivals at the base watcher (the base archiver's rejected
     duplicates are in the result's `duplicates_rejected_by_base_archiver`)."""
     lines = [f"{'stream':<22}{'sent':>7}{'received':>10}{'lost':>6}{'dup':>5}{'in order':>10}"
-             f"{'in faults':>11}{'recovered':>11}{'longest wait s':>16}"]
+             f"{'in faults':>11}{'recovered':>11}{'from archive':>14}{'longest wait s':>16}"]
     for s, v in result["streams"].items():
         lines.append(f"{s:<22}{v['sent']:>7}{v['received']:>10}{v['lost']:>6}{v['watcher_duplicates']:>5}"
                      f"{str(v['in_order']):>10}{v['published_in_faults']:>11}{v['recovered']:>11}"
-                     f"{str(v['longest_wait_s']):>16}")
+                     f"{v.get('archive_recovered', 0):>14}{str(v['longest_wait_s']):>16}")
     return "\n".join(lines)
 
 
