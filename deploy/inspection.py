@@ -102,8 +102,10 @@ def watch(args: argparse.Namespace) -> int:
 # -- one inspection across the namespaces ---------------------------------------------------------
 
 def service_configs(run: Path, scenario_path: Path, ptys: dict[str, str], barrier_timeout_s: float,
-                    drain_timeout_s: float) -> dict[str, Path]:
-    """RUN/config/{robot,base}/NAME.yaml: the site file with the scenario's settings merged in."""
+                    drain_timeout_s: float, base_archiver_recovery: bool = True) -> dict[str, Path]:
+    """RUN/config/{robot,base}/NAME.yaml: the site file with the scenario's settings merged in.
+    `base_archiver_recovery` False: the base archiver subscribes without Zenoh's recovery (plain
+    subscribers), so whatever the link loses can only come from its gap filling (the robot archive)."""
     from pipescan.config import deep_merge
     from services.simulator.scenario import Scenario, service_settings
 
@@ -121,7 +123,10 @@ def service_configs(run: Path, scenario_path: Path, ptys: dict[str, str], barrie
                                          pipe_nominal_diameter_mm=scenario.pipe.nominal_diameter_mm)
             if name == "inspection_controller":
                 extra["barrier_timeout_s"] = barrier_timeout_s
-            (d / f"{name}.yaml").write_text(yaml.safe_dump(deep_merge(site, extra), sort_keys=False))
+            merged = deep_merge(site, extra)
+            if name == "archiver" and side == "base" and not base_archiver_recovery:
+                merged["bus"]["store_forward"]["subscribe"] = []
+            (d / f"{name}.yaml").write_text(yaml.safe_dump(merged, sort_keys=False))
         dirs[side] = d
     return dirs
 
@@ -161,7 +166,7 @@ def _wait_file(path: Path, timeout: float, what: str) -> None:
 
 def run_inspection(topo: "Topology", name: str, scenario_path: Path, plan: dict | None, kill: str = "",
                    kill_at_s: float = 0.0, barrier_timeout_s: float = 600.0, timeout_s: float = 400.0,
-                   lead_s: float = 2.0) -> dict:
+                   lead_s: float = 2.0, base_archiver_recovery: bool = True) -> dict:
     """One inspection in the namespaces with fresh routers, proxy and services; everything it
     started is stopped before it returns (and by the topology's teardown on any error)."""
     from deploy import netns
@@ -189,7 +194,7 @@ def run_inspection(topo: "Topology", name: str, scenario_path: Path, plan: dict 
                  "--out", str(run / "sim"), "--pty-dir", str(run / "dev"), "--rate", "max")
         ready = netns.wait_for_log(sim, "ready", 30)
         dirs = service_configs(run, scenario_path, {"tvs": ready["tvs"], "robot": ready["robot"]},
-                               barrier_timeout_s, drain_timeout_s=60.0)
+                               barrier_timeout_s, drain_timeout_s=60.0, base_archiver_recovery=base_archiver_recovery)
         robot_bus = netns.bus_file(run, "robot-watch-bus")
         base_bus = netns.bus_file(run, "base-watch-bus", subscribe=list(CROSSING), late_joiner_history=True,
                                   history_max_age_s=600.0)

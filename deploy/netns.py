@@ -487,7 +487,8 @@ def scenario_inspection(topo: Topology, args: argparse.Namespace) -> dict:
         runs[name] = inspection.run_inspection(
             topo, name, scenario, plan if name == "faults" else None,
             kill=args.kill if name == "kill" else "", kill_at_s=args.kill_at_s,
-            barrier_timeout_s=args.barrier_timeout_s, timeout_s=args.inspection_timeout_s, lead_s=args.lead_s)
+            barrier_timeout_s=args.barrier_timeout_s, timeout_s=args.inspection_timeout_s, lead_s=args.lead_s,
+            base_archiver_recovery=not args.base_archiver_no_recovery)
         topo.event("inspection_run", run=name, ok=runs[name]["ok"], timing=runs[name]["timing"])
     comparisons = {name: inspection.compare_runs(runs["clean"], r) for name, r in runs.items() if name != "clean"}
     kill_ok = True
@@ -545,6 +546,9 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("--barrier-timeout-s", type=float, default=600.0,
                      help="the controller's wall-clock wait for a verdict; above the longest outage")
     ins.add_argument("--inspection-timeout-s", type=float, default=400.0)
+    ins.add_argument("--base-archiver-no-recovery", action="store_true",
+                     help="the base archiver without Zenoh's recovery: what the link loses must come from "
+                          "its gap filling, the robot archive's queryable")
     ins.add_argument("--lead-s", type=float, default=2.0,
                      help="faults start this long after the base has heard every raw stream")
     cl = sub.add_parser("cleanup", help="delete namespaces a killed run left behind")

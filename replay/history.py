@@ -62,6 +62,7 @@ class ArchiveClient:
                 params[name] = str(value)
         if last:
             params["last"] = ""
+        t0 = time.monotonic()
         replies = self.session.get(zenoh.Selector(key, params), consolidation=zenoh.ConsolidationMode.NONE,
                                    target=zenoh.QueryTarget.BEST_MATCHING, timeout=self.timeout_s)
         replier = None  # should several archivers answer anyway, take one answer whole
@@ -91,7 +92,11 @@ class ArchiveClient:
         if held:
             raise ArchiveError(f"archive query {key}: batches {sorted(held)} arrived without batch {expected}")
         if announced is None:
-            raise ArchiveError(f"archive query {key}: no end of answer within {self.timeout_s} s")
+            waited = time.monotonic() - t0
+            why = (f"no end of answer within {self.timeout_s} s" if waited >= self.timeout_s else
+                   f"the query ended after {waited:.2f} s without the end of the answer"
+                   + ("" if replier else " (no archive answered)"))
+            raise ArchiveError(f"archive query {key}: {why}")
         if announced != total:
             raise ArchiveError(f"archive query {key}: {total} messages arrived, {announced} were sent")
 

@@ -42,7 +42,7 @@ class ArchiverSettings(Settings):
         description="stream patterns checked for gaps (the streams the other archive records)")
     fill_from_zero: bool = Field(True, description="a stream whose first message has seq > 0 lacks 0..seq-1")
     fill_timeout_s: float = Field(60.0, gt=0, description="bound on one fetch (the whole answer)")
-    fill_retry_s: float = Field(2.0, ge=0, description="pause before fetching a gap again")
+    fill_retry_s: float = Field(2.0, ge=0, description="pause before fetching a gap again; doubles with each attempt, up to 30 s")
     fill_max_attempts: int = Field(10, ge=1, description="fetches of one gap before it is given up")
     fill_max_hold_s: float = Field(
         600.0, gt=0, description="wall-clock bound on how long a gap may hold its stream's later messages")

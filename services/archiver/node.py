@@ -23,6 +23,8 @@ import time
 from pathlib import Path
 from typing import Any, ClassVar
 
+import zenoh
+
 from pipescan.errors import RejectedMessage
 from pipescan.runtime import ServiceNode
 from replay.history import archive_alive_key, archive_prefix
@@ -30,7 +32,10 @@ from replay.history import archive_alive_key, archive_prefix
 from .gaps import FetchRequest, GapFiller, Offer
 from .writer import RecordingInfo, RecordingWriter, existing_segments
 
-REPLY_BATCH_BYTES = 256 * 1024
+# One reply fits in one Zenoh batch (64 KiB by default): a reply that must be fragmented can be
+# dropped whole under congestion (Zenoh drops fragments after max_wait_before_drop_fragments),
+# which on a slow link after a partition cut every large answer.
+REPLY_BATCH_BYTES = 48 * 1024
 # inbox keys of what the fetch worker hands the main thread (never a Zenoh key: no "pipescan/")
 FILL_KEY = "archive-fill"
 FILL_DONE_KEY = "archive-fill-done"
@@ -228,7 +233,8 @@ class Node(ServiceNode):
                 self._gap_since.setdefault(request.stream, now)
                 self.log.warning("gap_seen", stream=request.stream, after_seq=request.after_seq,
                                  to_seq=request.to_seq, fetch_from=self.config.settings.fill_from)
-            delay = 0.0 if request.attempt == 1 else self.config.settings.fill_retry_s
+            # again after a failed fetch: back off (the link may still be down), doubling to 30 s
+            delay = 0.0 if request.attempt == 1 else min(30.0, self.config.settings.fill_retry_s * 2 ** (request.attempt - 2))
             self._fetches.put((now + delay, request))
 
     def _check_gaps(self) -> None:
@@ -384,11 +390,16 @@ class Node(ServiceNode):
             size += len(line)
             count += 1
             if size >= REPLY_BATCH_BYTES:
-                query.reply(query.key_expr, b"".join(batch), attachment=str(index).encode())
+                query.reply(query.key_expr, b"".join(batch), attachment=str(index).encode(),
+                            congestion_control=zenoh.CongestionControl.BLOCK)
                 index += 1
                 batch, size = [], 0
+        # BLOCK: an answer is never dropped on a congested link (the default, DROP, loses replies
+        # silently: the client sees the query end without them); the answer waits for the link
         if batch:
-            query.reply(query.key_expr, b"".join(batch), attachment=str(index).encode())
-        query.reply(query.key_expr, b"", attachment=f"end:{count}".encode())
+            query.reply(query.key_expr, b"".join(batch), attachment=str(index).encode(),
+                        congestion_control=zenoh.CongestionControl.BLOCK)
+        query.reply(query.key_expr, b"", attachment=f"end:{count}".encode(),
+                    congestion_control=zenoh.CongestionControl.BLOCK)
         self.queries_answered += 1
         self.log.info("query_answered", key=str(query.key_expr), streams=parsed["streams"], messages=count)

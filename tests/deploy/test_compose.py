@@ -118,6 +118,27 @@ def test_raw_streams_cross_with_store_and_forward():
                 assert sf.subscribes(stream), f"{name} receives {stream} across the link without recovery"
 
 
+def test_each_side_has_its_own_named_archive_and_restores_from_it():
+    """Two archivers: each answers for itself (robot, base), a service restores from its side's,
+    the base fills gaps from the robot's, and each writes into its mounted volume."""
+    archives = {}
+    for name, svc in SERVICES.items():
+        command = svc["command"]
+        if command[1] != "service":
+            continue
+        side = svc["labels"]["org.pipescan.side"]
+        config = load_service_config(load_service(command[2]).config_class, command[2],
+                                     ROOT / mounts(svc)[option(command, "--config")])
+        if command[2] == "archiver":
+            archives[side] = config.settings
+            volumes = [v.split(":")[1] for v in svc.get("volumes", []) if not v.startswith("./")]
+            assert any(config.settings.path.startswith(v + "/") for v in volumes), f"{name} writes outside its volume"
+        elif not load_graph().services[command[2]].serial:
+            assert config.restore_archive == side, f"{name} restores from {config.restore_archive!r}"
+    assert archives["robot"].archive == "robot" and archives["base"].archive == "base"
+    assert archives["base"].fill_from == "robot" and archives["robot"].fill_from == ""
+
+
 def test_zenoh_configs_load():
     zenoh = pytest.importorskip("zenoh")
     for f in (ROOT / "deploy" / "zenoh").glob("*.json5"):

@@ -12,5 +12,6 @@ bus:
 health_period_s: 1.0
 drain_timeout_s: 10.0
 settings:                         # the service's own settings; defaults from services/archiver/config.py
+  path: /var/lib/pipescan/base.mcap   # in the archive volume (compose.yaml)
   archive: base                   # its own queryable and token: pipescan/<robot>/archives/base
   fill_from: robot                # a seq range missing from a robot stream is fetched from the robot's archive

@@ -11,4 +11,5 @@ bus:
 health_period_s: 1.0
 drain_timeout_s: 10.0
 settings:                         # the service's own settings; defaults from services/archiver/config.py
+  path: /var/lib/pipescan/robot.mcap   # in the archive volume (compose.yaml)
   archive: robot                  # its own queryable and token: pipescan/<robot>/archives/robot
