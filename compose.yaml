@@ -71,6 +71,7 @@ services:
 
   robot-archiver:                   # the robot keeps its own archive, whatever the link does
     <<: *service
+    stop_grace_period: 90s          # it serves the base archiver's last fetches before it stops
     profiles: [robot]
     labels: { org.pipescan.side: robot }
     command: ["pipescan", "service", "archiver", "--config", "/etc/pipescan/archiver.yaml"]

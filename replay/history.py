@@ -23,6 +23,12 @@ def archive_alive_key(robot: str, name: str = "") -> str:
     return alive_key(robot, "archiver") if not name else f"{ROOT}/{robot}/archives/{name}"
 
 
+def archive_filler_key(robot: str, source: str, filler: str) -> str:
+    """Liveliness token of an archive (`filler`) that fills its gaps from the archive `source`:
+    the source keeps serving, when asked to stop, while one is up (services/archiver/node.py)."""
+    return f"{ROOT}/{robot}/archives/{source}/fillers/{filler or 'unnamed'}"
+
+
 class ArchiveError(PipescanError):
     """The archive could not answer, or its answer was cut."""
 

@@ -27,7 +27,7 @@ import zenoh
 
 from pipescan.errors import RejectedMessage
 from pipescan.runtime import ServiceNode
-from replay.history import archive_alive_key, archive_prefix
+from replay.history import archive_alive_key, archive_filler_key, archive_prefix
 
 from .gaps import FetchRequest, GapFiller, Offer
 from .writer import RecordingInfo, RecordingWriter, existing_segments
@@ -105,6 +105,10 @@ class Node(ServiceNode):
         self._gap_since: dict[str, float] = {}
         self._expected: dict[str, int] = {}
         self._archive_token = None
+        self._filler_token = None
+        self._filler_watch = None
+        self._fillers: set[str] = set()  # archives filling from this one, alive now
+        self._fillers_lock = threading.Lock()
 
     # -- life cycle ------------------------------------------------------------------------------
     def on_start(self) -> None:
@@ -135,6 +139,9 @@ class Node(ServiceNode):
             # after the queryable: whoever sees the token can ask at once
             self._archive_token = self.bus.session.liveliness().declare_token(
                 archive_alive_key(self.config.robot, s.archive))
+            # archives that fill their gaps from this one: a stop waits for them (see _drained)
+            self._filler_watch = self.bus.session.liveliness().declare_subscriber(
+                archive_filler_key(self.config.robot, s.archive, "*"), self._on_filler, history=True)
         if self.filler is not None:
             self._fetch_thread = threading.Thread(target=self._fetch_worker, name="archive-fill", daemon=True)
             self._fetch_thread.start()
@@ -155,6 +162,25 @@ class Node(ServiceNode):
         for stream, (seq, stamp) in last.items():
             self.filler.seed(stream, seq, stamp)
         self.log.info("fill_seeded", last_seq=[f"{k}:{v[0]}" for k, v in sorted(last.items())])
+
+    def _on_filler(self, sample) -> None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._fillers_lock:
+            (self._fillers.add if sample.kind == zenoh.SampleKind.PUT else self._fillers.discard)(name)
+
+    def _drained(self) -> bool:
+        """Also: no archive that fills its gaps from this one has a gap open (its token is up
+        while it has). When both sides stop together, the robot's archive must outlive the base's
+        last fetches; a filler that goes away (stopped, or the link is down) no longer holds the
+        stop, and the drain timeout bounds the wait."""
+        if not super()._drained():
+            return False
+        with self._fillers_lock:
+            waiting = sorted(self._fillers)
+        if waiting and not getattr(self, "_logged_filler_wait", False):
+            self._logged_filler_wait = True
+            self.log.info("drain_waits_for_fillers", fillers=waiting)
+        return not waiting
 
     def _segment_opened(self, path: Path) -> None:
         if path not in self.history_paths:
@@ -228,6 +254,8 @@ class Node(ServiceNode):
                         self._chunk_opened_wall = time.monotonic()
             host.last_seq_in[stream] = self.filler.last_written(stream)
         now = time.monotonic()
+        if offer.fetch:
+            self._announce_filling(True)
         for request in offer.fetch:
             if request.attempt == 1:
                 self._gap_since.setdefault(request.stream, now)
@@ -248,6 +276,7 @@ class Node(ServiceNode):
                     self._expected[stream] = last
                     self._apply(self.filler.expect(stream, last), stream)
         open_gaps = self.filler.open_gaps()
+        self._announce_filling(bool(open_gaps))
         now = time.monotonic()
         for stream in list(self._gap_since):
             if stream not in open_gaps:
@@ -260,6 +289,18 @@ class Node(ServiceNode):
                                  reason="fill_max_hold_s")
                 del self._gap_since[stream]
                 self._apply(self.filler.give_up(stream), stream)
+
+    def _announce_filling(self, filling: bool) -> None:
+        """A liveliness token, while gaps are open, that asks the archive we fill from to keep
+        serving if it is told to stop (its _drained waits for it)."""
+        assert self.bus is not None
+        if filling and self._filler_token is None:
+            s = self.config.settings
+            self._filler_token = self.bus.session.liveliness().declare_token(
+                archive_filler_key(self.config.robot, s.fill_from, s.archive))
+        elif not filling and self._filler_token is not None:
+            self._filler_token.undeclare()
+            self._filler_token = None
 
     def _fetch_worker(self) -> None:
         from replay.history import ArchiveClient, ArchiveError
@@ -322,6 +363,10 @@ class Node(ServiceNode):
                 for records in held:
                     self.writer.append_records(records)  # type: ignore[union-attr]
             self.log.info("gap_fill_summary", **self.filler.stats.as_dict(), per_stream=self.filler.per_stream)
+        if self._filler_token is not None:
+            self._filler_token.undeclare()
+        if self._filler_watch is not None:
+            self._filler_watch.undeclare()
         if self._archive_token is not None:
             self._archive_token.undeclare()
         if self._queryable is not None:

@@ -2,9 +2,12 @@
 
 The robot archive already holds the whole run (a segment written before it started, as an archiver
 restarted mid-run keeps its predecessor's); the base archiver hears only part of it live: a range in
-the middle of raw/tvs, the first messages of raw/imu (a link down before the first contact) and the
-tail of raw/light (announced by the producer's final health) are missing. It must end with every
-message of every stream once, in seq order in the file, and count what it recovered.
+the middle of raw/tvs and one of raw/light, the first messages of raw/imu (a link down before the
+first contact) are missing. It must end with every message of every stream once, in seq order in
+the file, and count what it recovered. A range of raw/battery that the robot archive lacks too
+stays a gap: the robot archive, told to stop, keeps serving while the base archive has it open;
+at the base archive's stop the gap is given up and counted. (A missing tail, announced by the
+producer's final health, is covered by tests/archiver/test_gaps.py.)
 """
 import json
 import os
@@ -31,13 +34,16 @@ ROBOT = "pig-01"
 def test_base_archive_fetches_missing_ranges_from_the_robot_archive(tmp_path):
     messages = [RecordedMessage(s, m.stamp_ns, m.seq, encode(m))
                 for s, m in SyntheticInspection(duration_s=4.0).messages()]
+    lost_everywhere = set(range(10, 15))  # raw/battery seqs neither archive will ever have
     with RecordingWriter(tmp_path / "robot.mcap") as w:
         for m in messages:
-            w.add(m.topic, m.data)
+            if not (m.topic == "raw/battery" and m.seq in lost_everywhere):
+                w.add(m.topic, m.data)
     counts = {s: sum(m.topic == s for m in messages) for s in RAW}
     skipped = {"raw/tvs": set(range(60, 120)), "raw/imu": set(range(30)),
-               "raw/light": set(range(counts["raw/light"] - 20, counts["raw/light"]))}
-    live = [m for m in messages if m.seq not in skipped.get(m.topic, ())]
+               "raw/light": set(range(counts["raw/light"] - 40, counts["raw/light"] - 20))}
+    live = [m for m in messages if m.seq not in skipped.get(m.topic, ())
+            and not (m.topic == "raw/battery" and m.seq in lost_everywhere)]
 
     with BusSession(ROBOT, [], list(RAW), log_dir=tmp_path / "logs", drain_timeout_s=30) as session:
         session.configure("archiver", {"path": str(tmp_path / "robot.mcap"), "existing": "continue",
@@ -45,9 +51,9 @@ def test_base_archive_fetches_missing_ranges_from_the_robot_archive(tmp_path):
         session.start("archiver")
         base_cfg = tmp_path / "logs" / "base-archiver.yaml"
         base_cfg.write_text(yaml.safe_dump(dict(
-            session.common_config(), health_period_s=0.2, drain_timeout_s=30,
+            session.common_config(), health_period_s=0.2, drain_timeout_s=3,
             settings={"path": str(tmp_path / "base.mcap"), "existing": "overwrite", "archive": "base",
-                      "fill_from": "robot", "fill_streams": ["raw/*"], "fill_retry_s": 0.2,
+                      "fill_from": "robot", "fill_streams": ["raw/*"], "fill_retry_s": 0.1, "fill_max_attempts": 1000,
                       "flush_interval_s": 0.2})))
         with open(tmp_path / "logs" / "base-archiver.log", "ab") as log:
             base = subprocess.Popen([sys.executable, "-m", "pipescan", "service", "archiver", "--config", str(base_cfg)],
@@ -58,13 +64,15 @@ def test_base_archive_fetches_missing_ranges_from_the_robot_archive(tmp_path):
                 assert ArchiveClient(session.bus.session, ROBOT, archive=name).available(wait_s=30), name
             # the two archives answer for themselves only
             robot_has = list(ArchiveClient(session.bus.session, ROBOT, archive="robot").query(["raw/battery"]))
-            assert len(robot_has) == counts["raw/battery"]
+            assert len(robot_has) == counts["raw/battery"] - len(lost_everywhere)
             assert list(ArchiveClient(session.bus.session, ROBOT, archive="base").query(["raw/battery"])) == []
             for m in live:
                 session.publish(m)
-            session.last_seq["raw/light"] = counts["raw/light"] - 1  # its tail never came live
             session.finish_inputs()
-            time.sleep(1.0)
+            robot = session.procs["archiver"].popen
+            robot.send_signal(signal.SIGTERM)
+            time.sleep(3.0)
+            assert robot.poll() is None  # drained, but the base archive still has a gap open
             base.send_signal(signal.SIGTERM)
             session.stop_all()
             assert base.wait(timeout=60) == 0
@@ -77,12 +85,20 @@ def test_base_archive_fetches_missing_ranges_from_the_robot_archive(tmp_path):
     for m in Recording(tmp_path / "base.mcap").iter_file_order(list(RAW)):
         got[m.topic].append(m.seq)
     for s in RAW:
-        assert got[s] == list(range(counts[s])), s  # every message once, in seq order in the file
+        want = [q for q in range(counts[s]) if not (s == "raw/battery" and q in lost_everywhere)]
+        assert got[s] == want, s  # every message once, in seq order in the file
     log = [json.loads(line) for line in (tmp_path / "logs" / "base-archiver.log").read_text().splitlines()
            if line.startswith("{")]
     summary = next(e for e in log if e["event"] == "gap_fill_summary")
     assert {s: v.get("recovered", 0) for s, v in summary["per_stream"].items() if v.get("recovered")} == \
         {s: len(v) for s, v in skipped.items()}
-    assert summary["missing_given_up"] == 0 and summary["duplicates"] == 0
+    assert summary["duplicates"] == 0
+    assert summary["per_stream"]["raw/battery"]["missing_given_up"] == len(lost_everywhere)
+    assert summary["missing_given_up"] == len(lost_everywhere) and summary["gaps_given_up"] == 1
     assert summary["recovered"] == sum(len(v) for v in skipped.values())
-    assert next(e for e in log if e["event"] == "stopped")["rejected"] == {}
+    base_stopped = next(e for e in log if e["event"] == "stopped")
+    assert base_stopped["rejected"] == {}
+    robot_log = [json.loads(line) for line in (tmp_path / "logs" / "archiver.log").read_text().splitlines()
+                 if line.startswith("{")]
+    assert next(e for e in robot_log if e["event"] == "drain_waits_for_fillers")["fillers"] == ["base"]
+    assert next(e for e in robot_log if e["event"] == "stopped")["t"] >= base_stopped["t"]

@@ -9,7 +9,7 @@ bus:
     subscribe: ["analysis/rescan"]
     cache_samples: 20000          # per stream: 200 s of IMU at 100 Hz
 health_period_s: 1.0
-drain_timeout_s: 10.0
+drain_timeout_s: 60.0             # it outlives the base archiver's last fetches (it waits for them)
 settings:                         # the service's own settings; defaults from services/archiver/config.py
   path: /var/lib/pipescan/robot.mcap   # in the archive volume (compose.yaml)
   archive: robot                  # its own queryable and token: pipescan/<robot>/archives/robot
