@@ -4,7 +4,8 @@ Default run: the security scenario and store and forward through the short fault
 PIPESCAN_DEPLOY_LONG=1 adds the issue's 30 s partition, the no-store-forward control run (which
 must lose messages, or the store-and-forward test proves nothing), the supervised services and a
 whole simulated inspection across the link: fault-free, through the 30 s partition plan and with a
-robot service killed, compared digest for digest (`make bench-deploy` runs them all).
+robot service killed, compared digest for digest; and the default scenario through the same plan
+with the base archive filling its gaps from the robot archive (`make bench-deploy` runs them all).
 """
 from __future__ import annotations
 
@@ -125,4 +126,29 @@ def test_a_whole_inspection_across_the_faulty_link_equals_the_fault_free_one(tmp
     for name, cmp in result["comparisons"].items():
         assert cmp["identical"], (name, cmp)
     assert result["kill_ok"] and result["runs"]["kill"]["killed"]["restarts"] >= 1
+    assert result["ok"]
+
+
+@LONG
+@pytest.mark.timeout(2500)
+def test_default_inspection_base_archive_fills_what_the_link_lost_from_the_robot_archive(tmp_path):
+    """The default scenario through the 30 s partition plan with the base archiver on plain
+    subscribers (--base-archiver-no-recovery): everything the link lost for it can only come from
+    its gap filling (services/archiver/gaps.py, the robot archive's queryable). Every crossing
+    stream once and in seq order in the base archive, gaps counted and closed, digests and defects
+    identical to the fault-free run."""
+    result = netns(tmp_path, "inspection", "--sim-scenario",
+                   str(ROOT / "services" / "simulator" / "scenarios" / "default.yaml"),
+                   "--runs", "clean,faults", "--inspection-timeout-s", "900", "--base-archiver-no-recovery",
+                   timeout=2400)
+    for name, run in result["runs"].items():
+        for stream, v in run["streams"].items():
+            assert v["sent"] > 0 and v["sent_contiguous"], (name, stream, v)
+            assert v["received"] == v["sent"] and v["lost"] == 0 and v["extra"] == 0 and v["in_order"], (name, stream, v)
+            assert v["archive_missing_given_up"] == 0, (name, stream, v)
+        assert run["duplicates_rejected_by_base_archiver"] == 0, name
+    fill = result["runs"]["faults"]["base_archiver_fill"]
+    assert fill["recovered"] > 1000 and fill["gaps_seen"] == fill["gaps_closed"] > 0, fill
+    assert result["runs"]["clean"]["base_archiver_fill"]["gaps_seen"] == 0
+    assert result["comparisons"]["faults"]["identical"], result["comparisons"]
     assert result["ok"]
