@@ -7,14 +7,15 @@ from pydantic import Field
 
 from .base import Message
 
-Phase = Literal["init", "homing", "outbound", "rescan", "turnaround", "return", "done", "aborted"]
+Phase = Literal["init", "homing", "aligning", "outbound", "rescan", "turnaround", "return", "done", "aborted"]
 
 
 class InspectionState(Message):
     SCHEMA: ClassVar[str] = "pipescan.inspection.InspectionState"
-    VERSION: ClassVar[int] = 1
+    # 2: the "aligning" phase (the two-position alignment turns before the outbound pass)
+    VERSION: ClassVar[int] = 2
     schema_name: Literal["pipescan.inspection.InspectionState"] = "pipescan.inspection.InspectionState"
-    schema_version: Literal[1] = 1
+    schema_version: Literal[2] = 2
 
     phase: Phase
     pass_index: int = Field(ge=0)

@@ -65,6 +65,13 @@ class InspectionControllerSettings(Settings):
     abort_soc: float = Field(0.15, ge=0, lt=1, description="stop everything below this charge")
     return_stop_x_m: float = Field(0.05, description="end the return pass here, CCS1 x")
     turn_rate_radps: float = Field(0.3, gt=0, le=3)
+    alignment_turn: bool = Field(
+        True, description="before the outbound pass, turn half a turn on the spot and back, standing still after "
+                          "each: the pose estimator then tells the pipe's slope from the accelerometer's offset "
+                          "(both read as pitch while the robot faces one way)")
+    alignment_hold_s: float = Field(
+        5.0, ge=0, description="standing still before and after each alignment half turn: the gyro's biases "
+                               "are learnt at rest, and a bias error turns into a heading error while turning")
     turn_tolerance_rad: float = Field(0.02, gt=0)
     heading_gain: float = Field(1.0, ge=0, description="yaw-rate command per radian of heading error")
     position_tolerance_m: float = Field(0.005, gt=0)

@@ -11,7 +11,9 @@ arrive, then the controller stops ticking (the simulator pauses in lockstep) unt
 that pass is in; ordered messages that arrive meanwhile are held and replayed afterwards. The
 commands therefore depend on the data only, never on timing.
 
-Procedure: home the LP, outbound pass scanning the pipe's left half at the eq. 8-10 speed until
+Procedure: home the LP, align (at rest, half a turn on the spot to the left, at rest, back to the
+right, at rest: the pose estimator tells the pipe's slope from the IMU's tilt, which read alike
+while the robot faces one way), outbound pass scanning the pipe's left half at the eq. 8-10 speed until
 B_l1 or the planned length, turn on the spot, return pass scanning the right half, then one denser
 scan of every zone the classifier marked (turning when the zone is on the half the TVS does not
 face), then done.
@@ -170,18 +172,29 @@ class ScanPassTask(Task):
 
 
 class TurnTask(Task):
-    phase: Phase = "turnaround"
+    """Turn on the spot to a heading, then stand still for `settle` ticks. `sense` (+1 left, -1
+    right) fixes which way a half turn goes, where the heading error alone (about +-pi) would
+    leave it to the estimate's noise."""
 
-    def __init__(self, target_yaw: float) -> None:
+    def __init__(self, target_yaw: float, sense: float | None = None, settle_ticks: int = 3,
+                 note: str = "", phase: Phase = "turnaround") -> None:
+        self.phase = phase
         self.target_yaw = target_yaw
-        self.settle = 3
+        self.sense = sense
+        self.settle = settle_ticks
+        self.note = note
 
     def tick(self, ctl: "Core", t_ns: int, out: TickOut) -> None:
+        if self.note:
+            out.note, self.note = self.note, ""  # announced once, on the task's first tick
         err = wrap_angle(self.target_yaw - ctl.view.yaw_rad)
+        if self.sense is not None and abs(err) > math.pi / 2 and err * self.sense < 0:
+            err += math.copysign(2.0 * math.pi, self.sense)
         if abs(err) > ctl.settings.turn_tolerance_rad:
             rate = min(ctl.settings.turn_rate_radps, max(0.05, abs(err)))
             out.w_radps = math.copysign(rate, err)
             return
+        self.sense = None  # arrived: from here only the small error counts
         if self.settle > 0:
             self.settle -= 1
             return
@@ -315,8 +328,18 @@ class Core(ServiceCore):
         cycle_s = point_time_s(s.k, s.sa_rpm, s.processing_s) * s.pattern.gamma_count * len(s.pattern.alpha_deg)
         self.pitch_speed_mps = s.max_ring_pitch_mm / 1000.0 / cycle_s
         self.pass_speed_mps = min(s.max_speed_mps, self.eq10_speed_mps, self.pitch_speed_mps)
-        self.tasks: list[Task] = [
-            HomeTask(),
+        self.tasks: list[Task] = [HomeTask()]
+        if s.alignment_turn:
+            # Two-position alignment: facing one way, the pipe's slope and the IMU's tilt on the
+            # robot (and the accelerometer's x offset) all read as pitch; half a turn reverses the
+            # slope and not the others. Back the other way, so that the gyro's scale error cancels
+            # in the heading. At rest first, so that the gyro's biases are known while turning.
+            settle = int(math.ceil(s.alignment_hold_s * 1000 / s.tick_ms))
+            note = "alignment: half a turn and back (the pipe's slope against the IMU's tilt)"
+            self.tasks += [TurnTask(0.0, settle_ticks=settle, note=note, phase="aligning"),
+                           TurnTask(math.pi, sense=1.0, settle_ticks=settle, phase="aligning"),
+                           TurnTask(0.0, sense=-1.0, settle_ticks=settle, phase="aligning")]
+        self.tasks += [
             ScanPassTask("outbound", 0, "outbound", "left", s.pattern, s.max_travel_m, 0.0, 1.0,
                          s.wait_for_verdicts, s.turnaround_soc),
             TurnTask(math.pi),

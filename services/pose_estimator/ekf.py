@@ -51,13 +51,14 @@ in the prediction, the creep coefficient a state. With them the accelerometer's 
 offset learnt at the start, where the robot rests on the bottom line) is the lateral position,
 the lateral drift is the heading relative to the axis (v sin(heading)), and after a turn that
 drift finds the gyro's scale-factor error, which no standstill shows. The slope and the
-accelerometer's x offset cannot be told apart while the robot faces one way; the turnaround
-separates them (the tilt reverses, the offset does not). The z gyro's scale factor and its tilt
+accelerometer's x offset (and the IMU's tilt on the robot) cannot be told apart while the robot
+faces one way; a half turn separates them (the slope reverses, the offsets do not): the
+controller's alignment before the outbound pass, and the turnaround. The z gyro's scale factor and its tilt
 on the die (the x and y gyros see a share of every turn) are states in either mode.
 
 What no on-board sensor can see: a constant slip ratio (the wheels always 2 % faster than the
 ground) looks like a smaller wheel; an accelerometer bias along x is indistinguishable from a
-pitch until the robot turns (the turnaround of the scan procedure separates them).
+pitch until the robot turns (the alignment turn of the scan procedure separates them).
 """
 from __future__ import annotations
 
@@ -415,6 +416,9 @@ class PoseEkf:
         if self._still_since is None:
             self._moved = True
         if settled:
+            # a turn on the spot is over once the wheels have stood still: the floor constraints
+            # hold again (after a half turn they read the slope from the other side)
+            self._spot_turn = False
             self._standstill(dt, mean_gyro, mean_accel)
             self._set_slip(t_ns, False)
             self._wheel_heading(left_rad, right_rad, dl, dr, False)

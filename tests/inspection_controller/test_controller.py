@@ -290,3 +290,43 @@ def test_d_m_is_the_nearest_wall_spot_of_the_pattern():
     # below the axis, the lowest elevation of the pattern sees the nearest wall
     assert core.scan_distance_m < math.hypot(0.3048, s.base_m)
     assert make_core("inspection_controller", {"scan_distance_m": 0.25}).scan_distance_m == 0.25
+
+
+def _before_the_outbound_scan(out):
+    motion = []
+    for s, m in out:
+        if s == "cmd/scan" and m.action == "start":
+            break
+        if s == "cmd/motion":
+            motion.append(m)
+    return motion
+
+
+def test_alignment_half_turn_left_and_back_right_at_rest_before_the_outbound_pass():
+    settings = {"max_travel_m": 0.3, "return_stop_x_m": 0.02}
+    out = collect(settings=settings)
+    s = make_core("inspection_controller", settings).settings
+    hold_ticks = round(s.alignment_hold_s * 1000 / s.tick_ms)
+    w = [m.w_radps for m in _before_the_outbound_scan(out)]
+    assert all(m.v_mps == 0.0 for m in _before_the_outbound_scan(out))  # on the spot
+    turning = [i for i, x in enumerate(w) if x != 0.0]
+    left = [i for i in turning if w[i] > 0]
+    right = [i for i in turning if w[i] < 0]
+    assert left and right and max(left) < min(right)          # left first, then back the other way
+    dt = s.tick_ms / 1000.0
+    assert sum(w[i] for i in left) * dt == pytest.approx(math.pi, abs=0.1)
+    assert sum(w[i] for i in right) * dt == pytest.approx(-math.pi, abs=0.1)
+    # at rest before the first half turn, between the two and after the second
+    assert min(left) >= hold_ticks
+    assert min(right) - max(left) > hold_ticks
+    assert len(w) - max(right) > hold_ticks
+    states = [m for s_, m in out if s_ == "inspection/state"]
+    phases = [m.phase for m in states]
+    assert phases.index("homing") < phases.index("aligning") < phases.index("outbound")
+    assert any("alignment" in m.note for m in states if m.phase == "aligning")
+
+
+def test_without_the_alignment_the_robot_does_not_turn_before_the_outbound_pass():
+    out = collect(settings={"max_travel_m": 0.3, "return_stop_x_m": 0.02, "alignment_turn": False})
+    assert all(m.w_radps == 0.0 and m.v_mps == 0.0 for m in _before_the_outbound_scan(out))
+    assert "aligning" not in [m.phase for s, m in out if s == "inspection/state"]

@@ -109,3 +109,43 @@ def test_in_pipe_filter_never_reads_uninitialised_memory(monkeypatch):
     poisoned = estimate(share=0.5)
     for key in reference:
         np.testing.assert_array_equal(poisoned[key], reference[key])
+
+
+def pitch_on_a_drive_after(alignment: bool, seed: int = 2) -> np.ndarray:
+    """Pitch error (rad) of the EKF while driving out at the scan speed, after the controller's
+    start: at rest, then (alignment) half a turn left, rest, half a turn back right, rest. Seed 2
+    of the default scenario draws an IMU whose tilt on the robot reads as a 3.5 mrad pitch."""
+    from services.simulator.robot import simulate_robot
+    from services.simulator.scenario import Scenario, default_scenario_path, service_settings
+
+    scenario = Scenario.load(default_scenario_path())
+    robot = scenario.robot
+    turn_s = math.pi * robot.effective_track_width_m / (TURN_RADPS * robot.track_width_m)
+    hold = 5.0
+    profile, t = [(0.0, 0.0, 0.0)], hold
+    if alignment:
+        profile += [(t, 0.0, TURN_RADPS), (t + turn_s, 0.0, 0.0),
+                    (t + turn_s + hold, 0.0, -TURN_RADPS), (t + 2 * turn_s + hold, 0.0, 0.0)]
+        t += 2 * (turn_s + hold)
+    profile += [(t, SPEED_MPS, 0.0), (t + LEG_S, 0.0, 0.0)]
+    run = simulate_robot(scenario, profile, seed=seed)
+    enc, imu = run.messages()
+    merged = sorted([(m.stamp_ns, 0, i, "raw/encoders", m) for i, m in enumerate(enc)]
+                    + [(m.stamp_ns, 1, i, "raw/imu", m) for i, m in enumerate(imu)], key=lambda e: e[:3])
+    settings = service_settings(scenario, "-", "-", "-")["pose_estimator"]
+    core = Core(PoseEstimatorSettings.model_validate(settings))
+    poses = [pose for *_, stream, m in merged for out, pose in core.on_message(stream, m) if out == "state/pose"]
+    stamps = run.sensor_time_ns(run.truth["t_s"])
+    t_pose = np.array([p.stamp_ns for p in poses], dtype=float)
+    driving = (t_pose - stamps[0]) * 1e-9 > t + 1.0
+    true_pitch = np.interp(t_pose, stamps, run.truth["rpy_ccs1"][:, 1])
+    return (np.array([p.rpy_rad[1] for p in poses]) - true_pitch)[driving]
+
+
+def test_the_alignment_turn_tells_the_imu_tilt_from_the_pipe_slope():
+    """Facing one way, the IMU's tilt and the pipe's slope both read as pitch, so the robot would
+    drive its whole outbound pass with the pitch off (and the height drifting with it); half a
+    turn and back at rest separates them (the controller's alignment)."""
+    aligned, straight = pitch_on_a_drive_after(True), pitch_on_a_drive_after(False)
+    assert rms(aligned) < 0.7e-3
+    assert rms(straight) > 2.0e-3
