@@ -4,11 +4,17 @@ Two encodings of one model, both deterministic, converting into each other witho
 
     archive form   compact JSON; binary fields standard base64. What MCAP channels hold (encoding
                    `json`, schema `jsonschema`), what tools read and what digests are taken of.
-    bus form       for a message without binary fields: the archive form itself. Otherwise
-                   MAGIC, u32 header length, the JSON header (each binary field "@blob:<i>"),
-                   then the blobs. Point arrays cross the bus packed: no base64, no JSON strings.
+    bus form       for a message without binary fields: the archive form itself. A message
+                   with one packed table whose other fields are plain numbers, literals and
+                   tuples of floats (point batches, ring segmentations): a packed frame,
+                   MAGIC_PACKED "PSB\x02", name, version, fingerprint, the fields in one struct,
+                   the table's bytes (schemas/packed.py). Any other message with binary fields:
+                   MAGIC "PSB\x01", u32 header length, the JSON header (each binary field
+                   "@blob:<i>"), then the blobs. Point arrays cross the bus packed: no base64, no
+                   JSON strings.
 
-`decode` accepts both, so a replay can publish archived bytes as they are.
+`decode` accepts every form, so a replay can publish archived bytes as they are, and a receiver
+takes the JSON-header frame of a sender that could not pack a message (an int past 64 bits).
 """
 from __future__ import annotations
 
@@ -20,15 +26,33 @@ from pydantic import ValidationError
 from pipescan.errors import RejectedMessage
 
 from .base import Message
+from .packed import MAGIC_PACKED, _Unpackable, diagnose_prefix, plan_for
 
 M = TypeVar("M", bound=Message)
 MAGIC = b"PSB\x01"
+BUS_FRAME_MAGICS = (MAGIC, MAGIC_PACKED)
 _LEN = struct.Struct("<I")
 _BLOB_LEN = struct.Struct("<I")
 
 
+def is_bus_frame(data: bytes | bytearray | memoryview) -> bool:
+    """Whether `data` is one of the bus's binary frames (not the archive's JSON)."""
+    return bytes(data[:4]) in BUS_FRAME_MAGICS
+
+
 def encode(message: Message) -> bytes:
     """Bus form."""
+    plan = plan_for(type(message))
+    if plan is not None:
+        try:
+            return plan.encode(message)
+        except _Unpackable:
+            pass  # values the struct cannot hold: the JSON-header frame carries them
+    return encode_framed(message)
+
+
+def encode_framed(message: Message) -> bytes:
+    """Bus form with a JSON header (MAGIC), for any message."""
     blobs: list[bytes] = []
     header = message.__pydantic_serializer__.to_json(message, context={"blobs": blobs})
     if not blobs:
@@ -68,7 +92,7 @@ def encode_json(message: Message) -> bytes:
 
 def to_json_form(data: bytes, model: type[M]) -> bytes:
     """Archive form of bytes in either form (validating them on the way)."""
-    if not data.startswith(MAGIC):
+    if not is_bus_frame(data):
         decode(data, model)
         return bytes(data)
     return encode_json(decode(data, model))
@@ -79,7 +103,14 @@ def decode(data: bytes | bytearray | memoryview, model: type[M]) -> M:
     otherwise. Reasons: bad_json, bad_frame, wrong_schema, wrong_version, invalid.
 
     pydantic-core parses and validates the JSON in one pass (no json.loads, no intermediate dict);
-    blobs stay views on `data` until the field validator copies each into its bytes."""
+    blobs stay views on `data` until the field validator copies each into its bytes. A packed
+    frame is read from `data` as it is (a memoryview on a received sample is not copied first:
+    its table's bytes are copied once, into the message)."""
+    if data[:4] == MAGIC_PACKED:
+        plan = plan_for(model)
+        if plan is None or data[:len(plan.prefix)] != plan.prefix:
+            raise diagnose_prefix(data, model, plan)
+        return plan.decode(data, len(data))
     if not isinstance(data, bytes):
         data = bytes(data)
     validator = model.__pydantic_validator__

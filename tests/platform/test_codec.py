@@ -104,18 +104,19 @@ def make_batch(n=50):
                       points=points, sensor_origin_m=(0, 0, 0), sensor_rpy_rad=(0, 0, 0))
 
 
-def test_bus_form_and_archive_form_are_the_same_message():
+@pytest.mark.parametrize("form", ["packed", "framed"])
+def test_bus_form_and_archive_form_are_the_same_message(form):
     from schemas import PointBatch, encode_json, to_json_form
-    from schemas.codec import MAGIC
+    from schemas.codec import MAGIC, MAGIC_PACKED, encode_framed
     batch = make_batch()
-    bus, archive = encode(batch), encode_json(batch)
-    assert bus.startswith(MAGIC) and archive.startswith(b"{")
+    bus, archive = (encode(batch) if form == "packed" else encode_framed(batch)), encode_json(batch)
+    assert bus.startswith(MAGIC_PACKED if form == "packed" else MAGIC) and archive.startswith(b"{")
     assert len(bus) < len(archive)  # no base64 on the bus
     a, b = decode(bus, PointBatch), decode(archive, PointBatch)
     assert a == b == batch
     np.testing.assert_array_equal(a.points["xyz_m"], batch.points["xyz_m"])
     assert to_json_form(bus, PointBatch) == archive
-    assert encode(b) == bus
+    assert (encode(b) if form == "packed" else encode_framed(b)) == bus
 
 
 def test_truncated_or_inconsistent_bus_form_is_refused():

@@ -6,7 +6,7 @@ import pytest
 
 from pipescan.errors import RejectedMessage
 from schemas import PointBatch, PointTable, decode, encode, encode_json
-from schemas.codec import MAGIC, with_seq
+from schemas.codec import MAGIC, encode_framed, with_seq
 
 
 def make_batch(n=7, seq=0):
@@ -26,7 +26,7 @@ def frame(header: bytes, blobs: list[bytes], count: int | None = None) -> bytes:
 
 
 def header_and_blob(batch) -> tuple[bytes, bytes]:
-    bus = encode(batch)
+    bus = encode_framed(batch)
     (hlen,) = struct.unpack_from("<I", bus, 4)
     return bus[8:8 + hlen], batch.points.data
 
@@ -40,7 +40,7 @@ def test_decode_accepts_any_buffer(kind):
 
 def test_frame_built_here_matches_the_encoder():
     header, blob = header_and_blob(make_batch())
-    assert frame(header, [blob]) == encode(make_batch())
+    assert frame(header, [blob]) == encode_framed(make_batch())
 
 
 @pytest.mark.parametrize("case", ["count_beyond_frame", "header_beyond_frame", "blob_beyond_frame",
