@@ -23,7 +23,7 @@ from pipescan.errors import RejectedMessage
 from pipescan.graph import load_graph
 from pipescan.runtime import Emit, ServiceCore
 from schemas import Message, decode, encode_json, json_schema
-from schemas.codec import MAGIC
+from schemas.codec import is_bus_frame
 from schemas.keys import HEALTH_PREFIX, STREAMS, model_for_stream
 
 from . import foxglove
@@ -143,8 +143,8 @@ class ArchiveCore:
             if prev is not None and message.seq <= prev:
                 raise RejectedMessage("duplicate", f"{stream}: seq {message.seq} after {prev}")
             self.last_seq[stream] = message.seq
-        if payload[:4] == MAGIC:
-            # the bus form (JSON header + raw blobs): recordings hold the archive form, the
+        if is_bus_frame(payload):
+            # a bus frame (packed, or JSON header + raw blobs): recordings hold the archive form, the
             # compact JSON with standard base64 that MCAP tools and digests read
             stored = encode_json(message)
         else:

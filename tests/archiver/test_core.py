@@ -8,6 +8,7 @@ import pytest
 from pipescan.errors import RejectedMessage
 from pipescan.geometry import rpy_matrix
 from schemas import STREAMS, Battery, Health, PointBatch, PointTable, Pose, encode, encode_json, json_schema
+from schemas.codec import encode_framed
 from services.archiver import foxglove
 from services.archiver.core import (ArchiveCore, ArchiveRecord, ChannelRegistry, ChunkPolicy, StreamOrder,
                                     chunk_order)
@@ -121,10 +122,11 @@ def test_chunk_order_is_by_stamp_then_topic_then_seq_and_keeps_each_stream_in_se
     assert out == [("raw/tvs", 0), ("raw/imu", 0), ("raw/tvs", 1), ("analysis/defects", 0), ("analysis/defects", 1)]
 
 
-def test_binary_fields_are_archived_as_standard_base64_as_foxglove_expects():
+@pytest.mark.parametrize("encoder, magic", [(encode, b"PSB\x02"), (encode_framed, b"PSB\x01")])
+def test_binary_fields_are_archived_as_standard_base64_as_foxglove_expects(encoder, magic):
     b = batch()
-    bus_form = encode(b)
-    assert bus_form[:4] == b"PSB\x01"  # raw blobs on the bus ...
+    bus_form = encoder(b)
+    assert bus_form[:4] == magic  # raw blobs on the bus (packed frame, or JSON header frame) ...
     _, records = ArchiveCore().accept("cloud/points", bus_form)
     stored = records[0].data
     assert stored == encode_json(b)  # ... compact JSON in the recording
