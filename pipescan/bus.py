@@ -26,8 +26,8 @@ import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
 from pipescan.errors import RejectedMessage
-from schemas import Message, alive_key, data_key, decode, encode, health_key, robot_prefix
-from schemas.codec import with_seq
+from schemas import Message, alive_key, data_key, health_key, robot_prefix
+from schemas.codec import decoder_for, encoder_for, with_seq
 from schemas.keys import STREAMS, model_for_stream
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -120,6 +120,7 @@ class TypedPublisher:
         self.key = key
         self.model = model
         self.next_seq = 0
+        self._encode = encoder_for(model)
         self.advanced = store_forward is not None
         if store_forward is None:
             self._publisher = session.declare_publisher(
@@ -155,7 +156,7 @@ class TypedPublisher:
 
     def put(self, message: Message) -> Message:
         stamped = self.stamp_seq(message)
-        self._publisher.put(encode(stamped))
+        self._publisher.put(self._encode(stamped))
         return stamped
 
     def has_matching_subscribers(self) -> bool:
@@ -191,12 +192,13 @@ class TypedSubscription:
         self.on_reject = on_reject
         self.received = 0
         self.rejected: dict[str, int] = {}
+        self._decode_bytes = decoder_for(model)
         self._subscriber = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
 
     def _decode(self, sample: zenoh.Sample) -> Message | None:
         self.received += 1
         try:
-            return decode(sample.payload.to_bytes(), self.model)
+            return self._decode_bytes(sample.payload.to_bytes())
         except RejectedMessage as rej:
             self.rejected[rej.reason] = self.rejected.get(rej.reason, 0) + 1
             if self.on_reject is not None:

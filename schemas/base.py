@@ -225,12 +225,13 @@ class PackedTable(BaseModel):
     def __getitem__(self, name: str) -> np.ndarray:
         """A read-only view of one column."""
         try:
-            dtype, shape, items, row_offset = _layout_index(self.layout).columns[name]
+            dtype, shape, _items, row_offset = _layout_index(self.layout).columns[name]
         except KeyError:
             raise KeyError(f"no column {name!r}; columns: {self.names}") from None
         rows = self.rows
-        arr = np.frombuffer(self.data, dtype=dtype, count=rows * items, offset=rows * row_offset)
-        return arr.reshape((rows,) + shape) if shape else arr
+        # the ndarray constructor makes the view in one call (a third of frombuffer + reshape's
+        # cost, on every column read of every message); bytes give a read-only view
+        return np.ndarray((rows,) + shape, dtype, self.data, rows * row_offset)
 
     def __contains__(self, name: str) -> bool:
         return name in _layout_index(self.layout).columns

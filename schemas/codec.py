@@ -19,14 +19,14 @@ takes the JSON-header frame of a sender that could not pack a message (an int pa
 from __future__ import annotations
 
 import struct
-from typing import TypeVar
+from typing import Callable, TypeVar
 
 from pydantic import ValidationError
 
 from pipescan.errors import RejectedMessage
 
 from .base import Message
-from .packed import MAGIC_PACKED, _Unpackable, diagnose_prefix, plan_for
+from .packed import MAGIC_PACKED, _Unpackable, diagnose_prefix, new_instance, plan_for
 
 M = TypeVar("M", bound=Message)
 MAGIC = b"PSB\x01"
@@ -51,6 +51,24 @@ def encode(message: Message) -> bytes:
     return encode_framed(message)
 
 
+def encoder_for(model: type[M]) -> Callable[[M], bytes]:
+    """`encode` for messages of exactly one model, its packed plan bound once (a publisher's)."""
+    plan = plan_for(model)
+    if plan is None:
+        return encode
+    encode_packed = plan.encode
+
+    def encode_one(message: M) -> bytes:
+        if type(message) is model:
+            try:
+                return encode_packed(message)
+            except _Unpackable:
+                pass
+        return encode(message)
+
+    return encode_one
+
+
 def encode_framed(message: Message) -> bytes:
     """Bus form with a JSON header (MAGIC), for any message."""
     blobs: list[bytes] = []
@@ -64,9 +82,6 @@ def encode_framed(message: Message) -> bytes:
     return b"".join(parts)
 
 
-_set = object.__setattr__
-
-
 def with_seq(message: M, seq: int) -> M:
     """`message.model_copy(update={"seq": seq})`, without its generic machinery: this runs for every
     published message. Messages are frozen, so the fields themselves are shared, not copied."""
@@ -74,15 +89,9 @@ def with_seq(message: M, seq: int) -> M:
         return message
     if message.__pydantic_extra__ is not None or message.__pydantic_private__ is not None:
         return message.model_copy(update={"seq": seq})
-    cls = type(message)
-    copied = cls.__new__(cls)
     fields = message.__dict__.copy()
     fields["seq"] = seq
-    _set(copied, "__dict__", fields)
-    _set(copied, "__pydantic_extra__", None)
-    _set(copied, "__pydantic_fields_set__", message.__pydantic_fields_set__ | {"seq"})
-    _set(copied, "__pydantic_private__", None)
-    return copied
+    return new_instance(type(message), fields, message.__pydantic_fields_set__ | {"seq"})
 
 
 def encode_json(message: Message) -> bytes:
@@ -121,6 +130,22 @@ def decode(data: bytes | bytearray | memoryview, model: type[M]) -> M:
         return validator.validate_json(data)
     except ValidationError as exc:
         raise RejectedMessage(_classify(exc), _summarise(exc)) from None
+
+
+def decoder_for(model: type[M]) -> Callable[[bytes], M]:
+    """`decode(data, model)` for one model, with its packed frame's check bound once: for a
+    subscription, which decodes the same model for every message it receives."""
+    plan = plan_for(model)
+    if plan is None:
+        return lambda data: decode(data, model)
+    prefix, decode_packed = plan.prefix, plan.decode
+
+    def decode_one(data: bytes) -> M:
+        if type(data) is bytes and data.startswith(prefix):
+            return decode_packed(data, len(data))  # type: ignore[return-value]
+        return decode(data, model)
+
+    return decode_one
 
 
 _SIZES: dict[int, struct.Struct] = {}
