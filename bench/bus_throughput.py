@@ -2,14 +2,14 @@
 """Point batches through the typed bus layer between two processes on loopback, beside raw Zenoh
 put/subscribe of the same point bytes, in the same run.
 
-    make bench-bus                     # 16 KiB batches, 20000 messages each way
+    make bench-bus                     # 16 KiB batches, 20000 messages, 3 rounds
     .venv/bin/python bench/bus_throughput.py --batch-kib 16 --count 20000 --repeat 3
 
 Three paths, each its own pair of processes, all in one run, the same 16 KiB of packed points:
 
     raw          the typed path's encoded bytes put as they are with a plain Zenoh publisher; a
                  Python callback counts them (to_bytes, as the bus layer does)
-    typed        TypedPublisher.put (sequence number, bus form: JSON header + packed blobs) ->
+    typed        TypedPublisher.put (sequence number, bus form: a packed frame, schemas/packed.py) ->
                  Zenoh -> Bus.typed_subscription: Zenoh's own FIFO, decode with full validation on
                  the consuming thread -> a column view (points["xyz_m"])
     typed-queue  the same publisher; a Zenoh callback puts the bytes on a queue that another Python
@@ -17,6 +17,9 @@ Three paths, each its own pair of processes, all in one run, the same 16 KiB of 
 
 Besides messages/s (wall clock, which the machine's other load moves) every row gives the CPU time
 per message of each process, all threads counted: the steadier measure of what each path costs.
+Each round runs the three paths back to back; the table shows each path's best round, and the
+ratio is given both of those bests and as the median of the rounds' own ratios (raw and typed a
+few seconds apart, so under the same load). The load average is printed with the figures.
 """
 from __future__ import annotations
 
@@ -24,6 +27,7 @@ import argparse
 import json
 import os
 import queue
+import statistics
 import subprocess
 import sys
 import threading
@@ -176,7 +180,7 @@ def main() -> int:
     ap.add_argument("--count", type=int, default=20000)
     ap.add_argument("--batch-kib", type=float, default=16)
     ap.add_argument("--batch-bytes", type=int)
-    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3, help="rounds (each runs every path once)")
     ap.add_argument("--json", help="also write every run's figures to this file")
     args = ap.parse_args()
     batch_bytes = args.batch_bytes or int(args.batch_kib * 1024)
@@ -187,12 +191,15 @@ def main() -> int:
         publisher(args.endpoint, args.mode, args.count, batch_bytes)
         return 0
     rows = []
+    load_before = os.getloadavg()
     for _ in range(args.repeat):
         for mode in MODES:
             rows.append(run_once(mode, args.count, batch_bytes))
+    load_after = os.getloadavg()
     best = {m: max((r for r in rows if r["mode"] == m), key=lambda r: r["msgs_per_s"]) for m in MODES}
     print(f"point batches of {batch_bytes} B of packed arrays ({batch_bytes // POINT_BYTES} points), {args.count} messages, "
-          f"best of {args.repeat}, 2 processes on loopback, cpus={os.cpu_count()}")
+          f"best of {args.repeat}, 2 processes on loopback, cpus={os.cpu_count()}, "
+          f"load average {load_before[0]:.2f} before, {load_after[0]:.2f} after")
     print(f"{'path':<12}{'msgs/s':>12}{'points/s':>14}{'MiB/s':>10}{'wire B/msg':>12}"
           f"{'pub cpu us/msg':>16}{'sub cpu us/msg':>16}")
     for mode in MODES:
@@ -202,6 +209,12 @@ def main() -> int:
     ratio = best["typed"]["msgs_per_s"] / best["raw"]["msgs_per_s"]
     print(f"typed / raw throughput: {ratio:.2f}   (typed-queue / raw: "
           f"{best['typed-queue']['msgs_per_s'] / best['raw']['msgs_per_s']:.2f})")
+    rounds = [{r["mode"]: r for r in rows[k:k + len(MODES)]} for k in range(0, len(rows), len(MODES))]
+    per_round = sorted(r["typed"]["msgs_per_s"] / r["raw"]["msgs_per_s"] for r in rounds)
+    print(f"typed / raw per round: {' '.join(f'{x:.2f}' for x in per_round)}   median {statistics.median(per_round):.2f}")
+    for mode in MODES:
+        by_round = " ".join(f"{r[mode]['msgs_per_s']:.0f}" for r in rounds)
+        print(f"  {mode:<12} msgs/s by round: {by_round}")
     # CPU per message (all threads of each process, Zenoh's included) is what the code costs; on a
     # shared machine it is steadier than wall-clock rates. The slower side bounds the rate.
     cpu = {m: max(best[m]["pub_cpu_us"], best[m]["sub_cpu_us"]) for m in MODES}

@@ -155,7 +155,11 @@ class TypedPublisher:
         return stamped
 
     def put(self, message: Message) -> Message:
-        stamped = self.stamp_seq(message)
+        # stamp_seq inlined: this runs for every message published
+        if type(message) is not self.model and not isinstance(message, self.model):
+            raise TypeError(f"{self.key} carries {self.model.__name__}, not {type(message).__name__}")
+        stamped = with_seq(message, self.next_seq)
+        self.next_seq += 1
         self._publisher.put(self._encode(stamped))
         return stamped
 
@@ -194,6 +198,7 @@ class TypedSubscription:
         self.rejected: dict[str, int] = {}
         self._decode_bytes = decoder_for(model)
         self._subscriber = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._try_recv = self._subscriber.try_recv
 
     def _decode(self, sample: zenoh.Sample) -> Message | None:
         self.received += 1
@@ -207,7 +212,7 @@ class TypedSubscription:
 
     def try_receive(self) -> Message | None:
         """The next valid message already queued, or None."""
-        while (sample := self._subscriber.try_recv()) is not None:
+        while (sample := self._try_recv()) is not None:
             message = self._decode(sample)
             if message is not None:
                 return message
@@ -217,10 +222,15 @@ class TypedSubscription:
         """The next valid message, waiting up to `timeout_s` (None: for ever); None on timeout.
         While the FIFO holds samples this never sleeps; when it runs dry it polls with a backoff
         from 50 us to 2 ms (Zenoh's blocking recv cannot be interrupted to stop a service)."""
+        sample = self._try_recv()
+        if sample is not None:  # the common case under load: no clock read, no loop set-up
+            message = self._decode(sample)
+            if message is not None:
+                return message
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         pause = 50e-6
         while True:
-            sample = self._subscriber.try_recv()
+            sample = self._try_recv()
             if sample is not None:
                 message = self._decode(sample)
                 if message is not None:

@@ -26,7 +26,8 @@ from pydantic import ValidationError
 from pipescan.errors import RejectedMessage
 
 from .base import Message
-from .packed import MAGIC_PACKED, _Unpackable, diagnose_prefix, new_instance, plan_for
+from .packed import (MAGIC_PACKED, _Unpackable, _new, _set, _set_extra, _set_fields_set, _set_private,
+                     diagnose_prefix, plan_for)
 
 M = TypeVar("M", bound=Message)
 MAGIC = b"PSB\x01"
@@ -91,7 +92,15 @@ def with_seq(message: M, seq: int) -> M:
         return message.model_copy(update={"seq": seq})
     fields = message.__dict__.copy()
     fields["seq"] = seq
-    return new_instance(type(message), fields, message.__pydantic_fields_set__ | {"seq"})
+    stamped = _new(type(message))  # new_instance, inlined
+    _set(stamped, "__dict__", fields)
+    _set_fields_set(stamped, message.__pydantic_fields_set__ | _SEQ)
+    _set_extra(stamped, None)
+    _set_private(stamped, None)
+    return stamped
+
+
+_SEQ = frozenset(("seq",))
 
 
 def encode_json(message: Message) -> bytes:

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from annotated_types import Ge, Gt, Le, Lt
+from pydantic import BaseModel
 
 from pipescan.errors import RejectedMessage
 
@@ -120,8 +121,11 @@ def _compile(model: type[Message]) -> PackedPlan:
     consts: dict[str, Any] = {}
     unpacked: list[str] = []      # names of the struct's values, in order
     body_names: list[str] = []    # the same, as field paths
-    checks: list[str] = []        # decoder lines, each raising on a bad value
-    built: list[str] = []         # the model's __dict__ items
+    checks: list[str] = []        # the slow path's lines, in field order, each raising on a bad value
+    fast: list[str] = []          # the fast path's conditions: any true sends the frame to the slow path
+    finite_terms: list[str] = []  # floats that must be finite: a sum of value * 0.0 is 0.0 only if all are
+    built: list[str] = []         # the model's __dict__ items (a Literal or bool index past its
+                                  # values raises IndexError there, which also takes the slow path)
     packed: list[str] = []        # encoder expressions, in struct order
     table = None
 
@@ -163,7 +167,7 @@ def _compile(model: type[Message]) -> PackedPlan:
             unpacked.append(v)
             body_names.append(fname)
             checks.append(f"if {v} > 1: {fail(fname, 'Input should be a valid boolean (0 or 1)', v)}")
-            built.append(f"{fname!r}: {v} == 1")
+            built.append(f"{fname!r}: _BOOL[{v}]")
             packed.append(f"d[{fname!r}]")  # struct's B takes True/False as 1/0
             desc.append(f"{fname}:bool")
         elif ann is int or ann is float:
@@ -172,11 +176,13 @@ def _compile(model: type[Message]) -> PackedPlan:
             body_names.append(fname)
             if ann is float and finite:
                 checks.append(f"if not -_INF < {v} < _INF: {fail(fname, 'Input should be a finite number', v)}")
+                finite_terms.append(v)
             for k, (fails, words, limit) in enumerate(_bounds(field)):
                 if not isinstance(limit, (int, float)) or isinstance(limit, bool):
                     raise _NoPlan(f"{fname}: bound {limit!r}")
                 consts[f"B{i}_{k}"] = limit
                 checks.append(f"if {v} {fails} B{i}_{k}: {fail(fname, f'Input should be {words} {limit}', v)}")
+                fast.append(f"{v} {fails} B{i}_{k}")
             built.append(f"{fname!r}: {v}")
             packed.append(f"d[{fname!r}]")
             desc.append(f"{fname}:{ann.__name__}{_bounds(field)!r}")
@@ -193,6 +199,7 @@ def _compile(model: type[Message]) -> PackedPlan:
                 for k, nm in enumerate(names):
                     checks.append(f"if not -_INF < {nm} < _INF: "
                                   f"{fail(f'{fname}.{k}', 'Input should be a finite number', nm)}")
+                finite_terms.extend(names)
             built.append(f"{fname!r}: ({', '.join(names)},)")
             packed.append(f"*d[{fname!r}]")  # a tuple of another length: struct.error, not packed
             desc.append(f"{fname}:float[{n}]")
@@ -214,9 +221,10 @@ def _compile(model: type[Message]) -> PackedPlan:
             shown = " or ".join(repr(x) for x in layouts)
             checks.append(f"if {v}_layout >= {len(layouts)}: "
                           f"{fail(fname + '.layout', 'Input should be ' + shown, f'{v}_layout')}")
-            checks.append(f"if size != FIXED + {v}_rows * R{i}[{v}_layout]: _bad_size(size, FIXED, {v}_rows, R{i}[{v}_layout])")
-            checks.append(f"{v} = _new_table(T{i}, L{i}[{v}_layout], {v}_rows, bytes(data[FIXED:]))")
-            built.append(f"{fname!r}: {v}")
+            size_check = f"size != FIXED + {v}_rows * R{i}[{v}_layout]"
+            checks.append(f"if {size_check}: _bad_size(size, FIXED, {v}_rows, R{i}[{v}_layout])")
+            fast.append(f"{v}_layout >= {len(layouts)} or {size_check}")
+            built.append(f"{fname!r}: _new_table(T{i}, L{i}[{v}_layout], {v}_rows, bytes(data[FIXED:]))")
             packed.append(f"LI{i}[t['layout']]")
             packed.append("t['rows']")
             consts["_table_name"] = fname
@@ -236,14 +244,26 @@ def _compile(model: type[Message]) -> PackedPlan:
     table_name = consts.pop("_table_name")
     table_class = consts.pop("_table_class")
 
+    if finite_terms:
+        fast.append(" + ".join(f"{t} * 0.0" for t in finite_terms) + " != 0.0")  # inf * 0 and nan are nan
+    values = ", ".join(unpacked)
     lines = [
-        "def decode(data, size):",
-        f"    try:",
-        f"        ({', '.join(unpacked)},) = _unpack(data, {len(prefix)})",
-        f"    except _struct_error:",
-        f"        raise RejectedMessage('bad_frame', f'packed {model.__name__} of {{size}} bytes is truncated') from None",
+        "def refuse(data, size, " + values + "):",
+        "    # the slow path: the first failing check in field order, with what pydantic would say",
         *[f"    {line}" for line in checks],
-        f"    return _new_message(MODEL, {{{', '.join(built)}}})",
+        "    raise AssertionError('refuse() found nothing to refuse')",
+        "",
+        "def decode(data, size):",
+        "    try:",
+        f"        ({values},) = _unpack(data, {len(prefix)})",
+        "    except _struct_error:",
+        f"        raise RejectedMessage('bad_frame', f'packed {model.__name__} of {{size}} bytes is truncated') from None",
+        f"    if {' or '.join(fast)}:",
+        f"        refuse(data, size, {values})",
+        "    try:",
+        f"        return _new_message(MODEL, {{{', '.join(built)}}})",
+        "    except IndexError:",
+        f"        refuse(data, size, {values})",
         "",
         "def encode(m):",
         "    d = m.__dict__",
@@ -258,7 +278,7 @@ def _compile(model: type[Message]) -> PackedPlan:
     ]
     source = "\n".join(lines) + "\n"
     namespace: dict[str, Any] = dict(
-        consts, _unpack=body.unpack_from, _pack=body.pack, _struct_error=struct.error, _INF=math.inf,
+        consts, _BOOL=(False, True), _unpack=body.unpack_from, _pack=body.pack, _struct_error=struct.error, _INF=math.inf,
         RejectedMessage=RejectedMessage, _invalid=_invalid, _bad_size=_bad_size, _new_table=_new_table,
         _new_message=_new_message, _Unpackable=_Unpackable, MODEL=model, TABLE=table_class,
         PREFIX=prefix, FIXED=fixed)
@@ -275,27 +295,34 @@ def _bad_size(size: int, fixed: int, rows: int, row_bytes: int) -> typing.NoRetu
                                        f"{row_bytes} bytes after {fixed} bytes of fields needs {fixed + rows * row_bytes}")
 
 
+# Building a validated model without validating again: what BaseModel.model_construct does, minus
+# its generic machinery. The slots are set through their descriptors (a third faster than
+# object.__setattr__); this runs twice for every packed message received.
 _set = object.__setattr__
+_new = object.__new__
+_set_fields_set = BaseModel.__dict__["__pydantic_fields_set__"].__set__
+_set_extra = BaseModel.__dict__["__pydantic_extra__"].__set__
+_set_private = BaseModel.__dict__["__pydantic_private__"].__set__
 _TABLE_FIELDS = frozenset(("layout", "rows", "data"))
 
 
+def new_instance(cls: type[BaseModel], fields: dict[str, Any], fields_set: set[str]) -> Any:
+    """An instance of `cls` with these field values (already valid), no extra or private values."""
+    obj = _new(cls)
+    _set(obj, "__dict__", fields)
+    _set_fields_set(obj, fields_set)
+    _set_extra(obj, None)
+    _set_private(obj, None)
+    return obj
+
+
 def _new_table(cls: type[PackedTable], layout: str, rows: int, data: bytes) -> PackedTable:
-    table = cls.__new__(cls)
-    _set(table, "__dict__", {"layout": layout, "rows": rows, "data": data})
-    _set(table, "__pydantic_fields_set__", set(_TABLE_FIELDS))
-    _set(table, "__pydantic_extra__", None)
-    _set(table, "__pydantic_private__", None)
-    return table
+    return new_instance(cls, {"layout": layout, "rows": rows, "data": data}, set(_TABLE_FIELDS))
 
 
 def _new_message(cls: type[Message], fields: dict[str, Any]) -> Message:
-    message = cls.__new__(cls)
-    _set(message, "__dict__", fields)
     # decoded from a frame that carries every field, as the JSON decoder sees them: all set
-    _set(message, "__pydantic_fields_set__", set(fields))
-    _set(message, "__pydantic_extra__", None)
-    _set(message, "__pydantic_private__", None)
-    return message
+    return new_instance(cls, fields, set(fields))
 
 
 def diagnose_prefix(data: Any, model: type[Message], plan: PackedPlan | None) -> RejectedMessage:
