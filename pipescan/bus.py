@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from pipescan.errors import RejectedMessage
 from schemas import Message, alive_key, data_key, health_key, robot_prefix
 from schemas.codec import decoder_for, encoder_for, with_seq
+from schemas.packed import plan_for
 from schemas.keys import STREAMS, model_for_stream
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -109,7 +110,10 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
 
 
 def encoding_for(model: type[Message]) -> zenoh.Encoding:
-    return zenoh.Encoding.APPLICATION_JSON.with_schema(f"{model.SCHEMA}/{model.VERSION}")
+    """What a stream's samples say they hold: the models sent as packed frames (schemas/packed.py)
+    are binary, every other model's bus form is its JSON."""
+    kind = zenoh.Encoding.APPLICATION_OCTET_STREAM if plan_for(model) is not None else zenoh.Encoding.APPLICATION_JSON
+    return kind.with_schema(f"{model.SCHEMA}/{model.VERSION}")
 
 
 class TypedPublisher:
