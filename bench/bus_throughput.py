@@ -172,6 +172,27 @@ def run_once(mode: str, count: int, batch_bytes: int) -> dict:
     return result
 
 
+def components(batch_bytes: int, number: int = 20000) -> list[tuple[str, float]]:
+    """In-process cost of each step the typed path adds, us per message (best of 5)."""
+    import timeit
+
+    from schemas.codec import decoder_for, encode_framed, encoder_for, with_seq
+
+    batch = with_seq(make_batch(batch_bytes), 1)
+    packed, framed = encode(batch), encode_framed(batch)
+    encode_one, decode_one = encoder_for(PointBatch), decoder_for(PointBatch)
+    steps = [
+        ("with_seq (publish: the stamped copy)", lambda: with_seq(batch, 2)),
+        ("encode, packed frame", lambda: encode_one(batch)),
+        ("encode, JSON-header frame (before)", lambda: encode_framed(batch)),
+        ("decode, packed frame (validated)", lambda: decode_one(packed)),
+        ("decode, JSON-header frame (before)", lambda: decode(framed, PointBatch)),
+        ("column view points['xyz_m']", lambda: batch.points["xyz_m"]),
+        ("copy of the payload (to_bytes's share)", lambda: bytes(bytearray(packed))),
+    ]
+    return [(name, min(timeit.repeat(fn, number=number, repeat=5)) / number * 1e6) for name, fn in steps]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--role", choices=["main", "sub", "pub"], default="main")
@@ -182,6 +203,7 @@ def main() -> int:
     ap.add_argument("--batch-bytes", type=int)
     ap.add_argument("--repeat", type=int, default=3, help="rounds (each runs every path once)")
     ap.add_argument("--json", help="also write every run's figures to this file")
+    ap.add_argument("--no-components", action="store_true", help="skip the in-process cost of each step")
     args = ap.parse_args()
     batch_bytes = args.batch_bytes or int(args.batch_kib * 1024)
     if args.role == "sub":
@@ -219,8 +241,13 @@ def main() -> int:
     # shared machine it is steadier than wall-clock rates. The slower side bounds the rate.
     cpu = {m: max(best[m]["pub_cpu_us"], best[m]["sub_cpu_us"]) for m in MODES}
     print(f"typed / raw by CPU per message of the busier process: {cpu['raw'] / cpu['typed']:.2f}")
+    steps = [] if args.no_components else components(batch_bytes)
+    if steps:
+        print("in process, us per message (best of 5; the same load inflates these):")
+        for name, us in steps:
+            print(f"  {name:<42}{us:>7.2f}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"best": best, "rows": rows}, indent=1))
+        Path(args.json).write_text(json.dumps({"best": best, "rows": rows, "components_us": dict(steps)}, indent=1))
     return 0
 
 
