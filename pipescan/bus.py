@@ -28,8 +28,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from pipescan.errors import RejectedMessage
 from schemas import Message, alive_key, data_key, health_key, robot_prefix
 from schemas.codec import decoder_for, encoder_for, with_seq
-from schemas.packed import plan_for
 from schemas.keys import STREAMS, model_for_stream
+from schemas.packed import plan_for
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
