@@ -2,14 +2,14 @@
 """Point batches through the typed bus layer between two processes on loopback, beside raw Zenoh
 put/subscribe of the same point bytes, in the same run.
 
-    make bench-bus                     # 16 KiB batches, 20000 messages each way
+    make bench-bus                     # 16 KiB batches, 20000 messages, 3 rounds
     .venv/bin/python bench/bus_throughput.py --batch-kib 16 --count 20000 --repeat 3
 
 Three paths, each its own pair of processes, all in one run, the same 16 KiB of packed points:
 
     raw          the typed path's encoded bytes put as they are with a plain Zenoh publisher; a
                  Python callback counts them (to_bytes, as the bus layer does)
-    typed        TypedPublisher.put (sequence number, bus form: JSON header + packed blobs) ->
+    typed        TypedPublisher.put (sequence number, bus form: a packed frame, schemas/packed.py) ->
                  Zenoh -> Bus.typed_subscription: Zenoh's own FIFO, decode with full validation on
                  the consuming thread -> a column view (points["xyz_m"])
     typed-queue  the same publisher; a Zenoh callback puts the bytes on a queue that another Python
@@ -17,6 +17,9 @@ Three paths, each its own pair of processes, all in one run, the same 16 KiB of 
 
 Besides messages/s (wall clock, which the machine's other load moves) every row gives the CPU time
 per message of each process, all threads counted: the steadier measure of what each path costs.
+Each round runs the three paths back to back; the table shows each path's best round, and the
+ratio is given both of those bests and as the median of the rounds' own ratios (raw and typed a
+few seconds apart, so under the same load). The load average is printed with the figures.
 """
 from __future__ import annotations
 
@@ -24,6 +27,7 @@ import argparse
 import json
 import os
 import queue
+import statistics
 import subprocess
 import sys
 import threading
@@ -168,6 +172,27 @@ def run_once(mode: str, count: int, batch_bytes: int) -> dict:
     return result
 
 
+def components(batch_bytes: int, number: int = 20000) -> list[tuple[str, float]]:
+    """In-process cost of each step the typed path adds, us per message (best of 5)."""
+    import timeit
+
+    from schemas.codec import decoder_for, encode_framed, encoder_for, with_seq
+
+    batch = with_seq(make_batch(batch_bytes), 1)
+    packed, framed = encode(batch), encode_framed(batch)
+    encode_one, decode_one = encoder_for(PointBatch), decoder_for(PointBatch)
+    steps = [
+        ("with_seq (publish: the stamped copy)", lambda: with_seq(batch, 2)),
+        ("encode, packed frame", lambda: encode_one(batch)),
+        ("encode, JSON-header frame (before)", lambda: encode_framed(batch)),
+        ("decode, packed frame (validated)", lambda: decode_one(packed)),
+        ("decode, JSON-header frame (before)", lambda: decode(framed, PointBatch)),
+        ("column view points['xyz_m']", lambda: batch.points["xyz_m"]),
+        ("copy of the payload (to_bytes's share)", lambda: bytes(bytearray(packed))),
+    ]
+    return [(name, min(timeit.repeat(fn, number=number, repeat=5)) / number * 1e6) for name, fn in steps]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--role", choices=["main", "sub", "pub"], default="main")
@@ -176,8 +201,9 @@ def main() -> int:
     ap.add_argument("--count", type=int, default=20000)
     ap.add_argument("--batch-kib", type=float, default=16)
     ap.add_argument("--batch-bytes", type=int)
-    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3, help="rounds (each runs every path once)")
     ap.add_argument("--json", help="also write every run's figures to this file")
+    ap.add_argument("--no-components", action="store_true", help="skip the in-process cost of each step")
     args = ap.parse_args()
     batch_bytes = args.batch_bytes or int(args.batch_kib * 1024)
     if args.role == "sub":
@@ -187,12 +213,15 @@ def main() -> int:
         publisher(args.endpoint, args.mode, args.count, batch_bytes)
         return 0
     rows = []
+    load_before = os.getloadavg()
     for _ in range(args.repeat):
         for mode in MODES:
             rows.append(run_once(mode, args.count, batch_bytes))
+    load_after = os.getloadavg()
     best = {m: max((r for r in rows if r["mode"] == m), key=lambda r: r["msgs_per_s"]) for m in MODES}
     print(f"point batches of {batch_bytes} B of packed arrays ({batch_bytes // POINT_BYTES} points), {args.count} messages, "
-          f"best of {args.repeat}, 2 processes on loopback, cpus={os.cpu_count()}")
+          f"best of {args.repeat}, 2 processes on loopback, cpus={os.cpu_count()}, "
+          f"load average {load_before[0]:.2f} before, {load_after[0]:.2f} after")
     print(f"{'path':<12}{'msgs/s':>12}{'points/s':>14}{'MiB/s':>10}{'wire B/msg':>12}"
           f"{'pub cpu us/msg':>16}{'sub cpu us/msg':>16}")
     for mode in MODES:
@@ -202,12 +231,23 @@ def main() -> int:
     ratio = best["typed"]["msgs_per_s"] / best["raw"]["msgs_per_s"]
     print(f"typed / raw throughput: {ratio:.2f}   (typed-queue / raw: "
           f"{best['typed-queue']['msgs_per_s'] / best['raw']['msgs_per_s']:.2f})")
+    rounds = [{r["mode"]: r for r in rows[k:k + len(MODES)]} for k in range(0, len(rows), len(MODES))]
+    per_round = sorted(r["typed"]["msgs_per_s"] / r["raw"]["msgs_per_s"] for r in rounds)
+    print(f"typed / raw per round: {' '.join(f'{x:.2f}' for x in per_round)}   median {statistics.median(per_round):.2f}")
+    for mode in MODES:
+        by_round = " ".join(f"{r[mode]['msgs_per_s']:.0f}" for r in rounds)
+        print(f"  {mode:<12} msgs/s by round: {by_round}")
     # CPU per message (all threads of each process, Zenoh's included) is what the code costs; on a
     # shared machine it is steadier than wall-clock rates. The slower side bounds the rate.
     cpu = {m: max(best[m]["pub_cpu_us"], best[m]["sub_cpu_us"]) for m in MODES}
     print(f"typed / raw by CPU per message of the busier process: {cpu['raw'] / cpu['typed']:.2f}")
+    steps = [] if args.no_components else components(batch_bytes)
+    if steps:
+        print("in process, us per message (best of 5; the same load inflates these):")
+        for name, us in steps:
+            print(f"  {name:<42}{us:>7.2f}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"best": best, "rows": rows}, indent=1))
+        Path(args.json).write_text(json.dumps({"best": best, "rows": rows, "components_us": dict(steps)}, indent=1))
     return 0
 
 

@@ -26,9 +26,10 @@ import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
 from pipescan.errors import RejectedMessage
-from schemas import Message, alive_key, data_key, decode, encode, health_key, robot_prefix
-from schemas.codec import with_seq
+from schemas import Message, alive_key, data_key, health_key, robot_prefix
+from schemas.codec import decoder_for, encoder_for, with_seq
 from schemas.keys import STREAMS, model_for_stream
+from schemas.packed import plan_for
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -109,7 +110,10 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
 
 
 def encoding_for(model: type[Message]) -> zenoh.Encoding:
-    return zenoh.Encoding.APPLICATION_JSON.with_schema(f"{model.SCHEMA}/{model.VERSION}")
+    """What a stream's samples say they hold: the models sent as packed frames (schemas/packed.py)
+    are binary, every other model's bus form is its JSON."""
+    kind = zenoh.Encoding.APPLICATION_OCTET_STREAM if plan_for(model) is not None else zenoh.Encoding.APPLICATION_JSON
+    return kind.with_schema(f"{model.SCHEMA}/{model.VERSION}")
 
 
 class TypedPublisher:
@@ -120,6 +124,7 @@ class TypedPublisher:
         self.key = key
         self.model = model
         self.next_seq = 0
+        self._encode = encoder_for(model)
         self.advanced = store_forward is not None
         if store_forward is None:
             self._publisher = session.declare_publisher(
@@ -154,8 +159,12 @@ class TypedPublisher:
         return stamped
 
     def put(self, message: Message) -> Message:
-        stamped = self.stamp_seq(message)
-        self._publisher.put(encode(stamped))
+        # stamp_seq inlined: this runs for every message published
+        if type(message) is not self.model and not isinstance(message, self.model):
+            raise TypeError(f"{self.key} carries {self.model.__name__}, not {type(message).__name__}")
+        stamped = with_seq(message, self.next_seq)
+        self.next_seq += 1
+        self._publisher.put(self._encode(stamped))
         return stamped
 
     def has_matching_subscribers(self) -> bool:
@@ -191,12 +200,14 @@ class TypedSubscription:
         self.on_reject = on_reject
         self.received = 0
         self.rejected: dict[str, int] = {}
+        self._decode_bytes = decoder_for(model)
         self._subscriber = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._try_recv = self._subscriber.try_recv
 
     def _decode(self, sample: zenoh.Sample) -> Message | None:
         self.received += 1
         try:
-            return decode(sample.payload.to_bytes(), self.model)
+            return self._decode_bytes(sample.payload.to_bytes())
         except RejectedMessage as rej:
             self.rejected[rej.reason] = self.rejected.get(rej.reason, 0) + 1
             if self.on_reject is not None:
@@ -205,7 +216,7 @@ class TypedSubscription:
 
     def try_receive(self) -> Message | None:
         """The next valid message already queued, or None."""
-        while (sample := self._subscriber.try_recv()) is not None:
+        while (sample := self._try_recv()) is not None:
             message = self._decode(sample)
             if message is not None:
                 return message
@@ -215,10 +226,15 @@ class TypedSubscription:
         """The next valid message, waiting up to `timeout_s` (None: for ever); None on timeout.
         While the FIFO holds samples this never sleeps; when it runs dry it polls with a backoff
         from 50 us to 2 ms (Zenoh's blocking recv cannot be interrupted to stop a service)."""
+        sample = self._try_recv()
+        if sample is not None:  # the common case under load: no clock read, no loop set-up
+            message = self._decode(sample)
+            if message is not None:
+                return message
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         pause = 50e-6
         while True:
-            sample = self._subscriber.try_recv()
+            sample = self._try_recv()
             if sample is not None:
                 message = self._decode(sample)
                 if message is not None:

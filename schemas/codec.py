@@ -4,31 +4,74 @@ Two encodings of one model, both deterministic, converting into each other witho
 
     archive form   compact JSON; binary fields standard base64. What MCAP channels hold (encoding
                    `json`, schema `jsonschema`), what tools read and what digests are taken of.
-    bus form       for a message without binary fields: the archive form itself. Otherwise
-                   MAGIC, u32 header length, the JSON header (each binary field "@blob:<i>"),
-                   then the blobs. Point arrays cross the bus packed: no base64, no JSON strings.
+    bus form       for a message without binary fields: the archive form itself. A message
+                   with one packed table whose other fields are plain numbers, literals and
+                   tuples of floats (point batches, ring segmentations): a packed frame,
+                   MAGIC_PACKED "PSB\x02", name, version, fingerprint, the fields in one struct,
+                   the table's bytes (schemas/packed.py). Any other message with binary fields:
+                   MAGIC "PSB\x01", u32 header length, the JSON header (each binary field
+                   "@blob:<i>"), then the blobs. Point arrays cross the bus packed: no base64, no
+                   JSON strings.
 
-`decode` accepts both, so a replay can publish archived bytes as they are.
+`decode` accepts every form, so a replay can publish archived bytes as they are, and a receiver
+takes the JSON-header frame of a sender that could not pack a message (an int past 64 bits).
 """
 from __future__ import annotations
 
 import struct
-from typing import TypeVar
+from typing import Callable, TypeVar
 
 from pydantic import ValidationError
 
 from pipescan.errors import RejectedMessage
 
 from .base import Message
+from .packed import (MAGIC_PACKED, _Unpackable, _new, _set, _set_extra, _set_fields_set, _set_private,
+                     diagnose_prefix, plan_for)
 
 M = TypeVar("M", bound=Message)
 MAGIC = b"PSB\x01"
+BUS_FRAME_MAGICS = (MAGIC, MAGIC_PACKED)
 _LEN = struct.Struct("<I")
 _BLOB_LEN = struct.Struct("<I")
 
 
+def is_bus_frame(data: bytes | bytearray | memoryview) -> bool:
+    """Whether `data` is one of the bus's binary frames (not the archive's JSON)."""
+    return bytes(data[:4]) in BUS_FRAME_MAGICS
+
+
 def encode(message: Message) -> bytes:
     """Bus form."""
+    plan = plan_for(type(message))
+    if plan is not None:
+        try:
+            return plan.encode(message)
+        except _Unpackable:
+            pass  # values the struct cannot hold: the JSON-header frame carries them
+    return encode_framed(message)
+
+
+def encoder_for(model: type[M]) -> Callable[[M], bytes]:
+    """`encode` for messages of exactly one model, its packed plan bound once (a publisher's)."""
+    plan = plan_for(model)
+    if plan is None:
+        return encode
+    encode_packed = plan.encode
+
+    def encode_one(message: M) -> bytes:
+        if type(message) is model:
+            try:
+                return encode_packed(message)
+            except _Unpackable:
+                pass
+        return encode(message)
+
+    return encode_one
+
+
+def encode_framed(message: Message) -> bytes:
+    """Bus form with a JSON header (MAGIC), for any message."""
     blobs: list[bytes] = []
     header = message.__pydantic_serializer__.to_json(message, context={"blobs": blobs})
     if not blobs:
@@ -40,9 +83,6 @@ def encode(message: Message) -> bytes:
     return b"".join(parts)
 
 
-_set = object.__setattr__
-
-
 def with_seq(message: M, seq: int) -> M:
     """`message.model_copy(update={"seq": seq})`, without its generic machinery: this runs for every
     published message. Messages are frozen, so the fields themselves are shared, not copied."""
@@ -50,15 +90,17 @@ def with_seq(message: M, seq: int) -> M:
         return message
     if message.__pydantic_extra__ is not None or message.__pydantic_private__ is not None:
         return message.model_copy(update={"seq": seq})
-    cls = type(message)
-    copied = cls.__new__(cls)
     fields = message.__dict__.copy()
     fields["seq"] = seq
-    _set(copied, "__dict__", fields)
-    _set(copied, "__pydantic_extra__", None)
-    _set(copied, "__pydantic_fields_set__", message.__pydantic_fields_set__ | {"seq"})
-    _set(copied, "__pydantic_private__", None)
-    return copied
+    stamped = _new(type(message))  # new_instance, inlined
+    _set(stamped, "__dict__", fields)
+    _set_fields_set(stamped, message.__pydantic_fields_set__ | _SEQ)
+    _set_extra(stamped, None)
+    _set_private(stamped, None)
+    return stamped
+
+
+_SEQ = frozenset(("seq",))
 
 
 def encode_json(message: Message) -> bytes:
@@ -68,7 +110,7 @@ def encode_json(message: Message) -> bytes:
 
 def to_json_form(data: bytes, model: type[M]) -> bytes:
     """Archive form of bytes in either form (validating them on the way)."""
-    if not data.startswith(MAGIC):
+    if not is_bus_frame(data):
         decode(data, model)
         return bytes(data)
     return encode_json(decode(data, model))
@@ -79,7 +121,14 @@ def decode(data: bytes | bytearray | memoryview, model: type[M]) -> M:
     otherwise. Reasons: bad_json, bad_frame, wrong_schema, wrong_version, invalid.
 
     pydantic-core parses and validates the JSON in one pass (no json.loads, no intermediate dict);
-    blobs stay views on `data` until the field validator copies each into its bytes."""
+    blobs stay views on `data` until the field validator copies each into its bytes. A packed
+    frame is read from `data` in place (a bytearray or memoryview is not copied first); its
+    table's bytes are copied once, into the message."""
+    if data[:4] == MAGIC_PACKED:
+        plan = plan_for(model)
+        if plan is None or data[:len(plan.prefix)] != plan.prefix:
+            raise diagnose_prefix(data, model, plan)
+        return plan.decode(data, len(data))
     if not isinstance(data, bytes):
         data = bytes(data)
     validator = model.__pydantic_validator__
@@ -90,6 +139,22 @@ def decode(data: bytes | bytearray | memoryview, model: type[M]) -> M:
         return validator.validate_json(data)
     except ValidationError as exc:
         raise RejectedMessage(_classify(exc), _summarise(exc)) from None
+
+
+def decoder_for(model: type[M]) -> Callable[[bytes], M]:
+    """`decode(data, model)` for one model, with its packed frame's check bound once: for a
+    subscription, which decodes the same model for every message it receives."""
+    plan = plan_for(model)
+    if plan is None:
+        return lambda data: decode(data, model)
+    prefix, decode_packed = plan.prefix, plan.decode
+
+    def decode_one(data: bytes) -> M:
+        if type(data) is bytes and data.startswith(prefix):
+            return decode_packed(data, len(data))  # type: ignore[return-value]
+        return decode(data, model)
+
+    return decode_one
 
 
 _SIZES: dict[int, struct.Struct] = {}
