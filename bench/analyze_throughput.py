@@ -1,14 +1,18 @@
 """`pipescan analyze` throughput and peak memory on large synthetic clouds.
 
-    python bench/analyze_throughput.py [--sizes 500000,1000000,2000000] [--repeat 3] [--keep DIR] [--phases]
+    python bench/analyze_throughput.py [--sizes 500000,1000000,2000000] [--jobs 1,2] [--repeat 3] [--keep DIR] [--phases]
 
 Each cloud: 609.6 mm pipe, rings every 5 mm with 1 mm point spacing (1915 points a ring), 0.3 mm
 noise, 0.3 % spurious returns, one defect of every Table 1 type a metre; written as a binary
 PLY (float x, y, z, light; int ring) and analysed by the real command in a fresh process:
-the time is the whole command (start-up and file read included), the memory the process's peak
-resident set (getrusage of the child). Each size runs `--repeat` times; the table shows the
-run with the least wall time and, separately, the least CPU time (user + system of the child:
-on a shared machine the wall time holds other processes' load, the CPU time does not).
+the time is the whole command (start-up and file read included). Memory: the peak resident set
+of the command's main process (getrusage) and the peak of the whole process tree's proportional
+set size (main process and its analysis workers, sampled from /proc every 10 ms; PSS splits the
+pages a forked worker shares with its parent, so the sum is the memory the command holds).
+Each size and `--jobs` value runs `--repeat` times; the table shows the run with the least wall
+time and, separately, the least CPU time (user + system of the command and its workers: on a
+shared machine the wall time holds other processes' load, the CPU time does not), and the
+1-minute load average before the runs of each row.
 `--phases` then runs the largest cloud once more in-process with a CPU-time breakdown by stage
 (start-up, file read, checks, ring grouping, point tables, segmenter, circle fits inside it,
 classifier, report).
@@ -20,6 +24,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -58,17 +63,58 @@ def write_ply(path: Path, cloud) -> None:
     path.write_bytes(header.encode() + data.tobytes())
 
 
-def run(ply: Path, out: Path) -> tuple[float, float, float]:
+def _tree(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        try:
+            todo += [int(c) for c in Path(f"/proc/{p}/task/{p}/children").read_text().split()]
+        except OSError:
+            pass
+    return out
+
+
+def _pss_kib(pid: int) -> int:
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+class TreeMemory(threading.Thread):
+    """Peak PSS of a process and its descendants, sampled."""
+
+    def __init__(self, pid: int, period_s: float = 0.01) -> None:
+        super().__init__(daemon=True)
+        self.pid, self.period_s, self.peak_kib, self.stop = pid, period_s, 0, threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            self.peak_kib = max(self.peak_kib, sum(_pss_kib(p) for p in _tree(self.pid)))
+            self.stop.wait(self.period_s)
+
+
+def run(ply: Path, out: Path, jobs: int) -> tuple[float, float, float, float]:
+    """(wall s, peak RSS of the main process MiB, CPU s of the process tree, peak PSS of the tree MiB)"""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "pipescan", "analyze", str(ply), "--nominal-diameter-mm", "609.6",
-                             "--out", str(out), "--quiet"], cwd=ROOT, env=env, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
+                             "--out", str(out), "--quiet", "--jobs", str(jobs)], cwd=ROOT, env=env,
+                            stderr=subprocess.PIPE)
+    mem = TreeMemory(proc.pid)
+    mem.start()
+    _, status, usage = os.wait4(proc.pid, 0)  # the workers are waited for by the command: included
     wall = time.perf_counter() - t0
+    mem.stop.set()
+    mem.join()
     err = proc.stderr.read().decode() if proc.stderr else ""
     if status != 0:
         raise SystemExit(f"analyze failed: {err}")
-    return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime
+    return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime, mem.peak_kib / 1024.0
 
 
 PHASES = [  # (module, attribute, label): the stages of `pipescan analyze`, timed by wrapping
@@ -149,42 +195,60 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="500000,1000000,2000000")
     ap.add_argument("--repeat", type=int, default=3, help="runs per size (the best is shown)")
+    ap.add_argument("--jobs", default="1,2", help="values of analyze --jobs to run, comma-separated")
     ap.add_argument("--phases", action="store_true", help="CPU time by stage on the largest cloud")
     ap.add_argument("--keep", help="directory to keep the clouds and reports in")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
+    job_values = [int(j) for j in args.jobs.split(",")]
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="pipescan-bench-"))
     work.mkdir(parents=True, exist_ok=True)
+    import hashlib
+    import json
+
     rows = []
+    digests: dict[int, set[str]] = {}
     for n in sizes:
         cloud = make_cloud(n)
-        ply = work / f"pipe_{len(cloud)}.ply"
+        n_points = len(cloud)
+        ply = work / f"pipe_{n_points}.ply"
         write_ply(ply, cloud)
-        runs = [run(ply, work / f"report_{len(cloud)}.json") for _ in range(args.repeat)]
-        wall, rss, _ = min(runs, key=lambda r: r[0])
-        cpu = min(r[2] for r in runs)
-        import json
-        report = json.loads((work / f"report_{len(cloud)}.json").read_text())
-        rows.append((len(cloud), wall, max(r[1] for r in runs), len(report["defects"]), report["pipe"]["rings"], cpu))
         del cloud
+        for jobs in job_values:
+            load = os.getloadavg()[0]
+            out = work / f"report_{n_points}_j{jobs}.json"
+            runs = [run(ply, out, jobs) for _ in range(args.repeat)]
+            wall = min(r[0] for r in runs)
+            cpu = min(r[2] for r in runs)
+            report = json.loads(out.read_text())
+            digests.setdefault(n_points, set()).add(hashlib.sha256(out.read_bytes()).hexdigest())
+            rows.append((n_points, jobs, load, wall, cpu, max(r[1] for r in runs), max(r[3] for r in runs),
+                         len(report["defects"]), report["pipe"]["rings"]))
     print(f"pipescan analyze, whole command (start-up and PLY read included), fresh process per run, best of "
-          f"{args.repeat} (wall and CPU each), peak RSS the largest of the runs")
-    print(f"{'points':>10} {'rings':>6} {'defects':>7} | {'wall s':>7} {'M points/s':>10} | {'CPU s':>6} "
-          f"{'M points/CPU s':>14} | {'peak RSS MiB':>12} {'MiB per M points':>16}")
-    for n, wall, rss, nd, nr, cpu in rows:
-        print(f"{n:>10,} {nr:>6} {nd:>7} | {wall:>7.2f} {n / wall / 1e6:>10.2f} | {cpu:>6.2f} {n / cpu / 1e6:>14.2f} | "
-              f"{rss:>12.0f} {rss / (n / 1e6):>16.0f}")
-    load = os.getloadavg()[0]
-    print(f"load average during the run: {load:.2f} on {os.cpu_count()} CPUs")
-    if len(rows) >= 2:
-        (n0, _, r0, _, _, _), (n1, _, r1, _, _, _) = rows[0], rows[-1]
-        print(f"memory slope: {(r1 - r0) / ((n1 - n0) / 1e6):.0f} MiB per extra million points")
+          f"{args.repeat} (wall and CPU each), memory the largest of the runs; {os.cpu_count()} CPUs")
+    print(f"{'points':>10} {'rings':>5} {'defects':>7} {'jobs':>4} {'load':>5} | {'wall s':>6} {'M pts/s':>7} | "
+          f"{'CPU s':>6} {'M pts/CPU s':>11} | {'RSS main MiB':>12} {'PSS all MiB':>11} {'PSS MiB/M pts':>13}")
+    for n, jobs, load, wall, cpu, rss, pss, nd, nr in rows:
+        print(f"{n:>10,} {nr:>5} {nd:>7} {jobs:>4} {load:>5.2f} | {wall:>6.2f} {n / wall / 1e6:>7.2f} | "
+              f"{cpu:>6.2f} {n / cpu / 1e6:>11.2f} | {rss:>12.0f} {pss:>11.0f} {pss / (n / 1e6):>13.0f}")
+    print(f"load average after the runs: {os.getloadavg()[0]:.2f}")
+    same = all(len(d) == 1 for d in digests.values())
+    print("reports byte-identical across --jobs: " + ("yes" if same else "NO"))
+    for jobs in job_values:
+        mine = [r for r in rows if r[1] == jobs]
+        if len(mine) >= 2:
+            (n0, *_, p0, _, _), (n1, *_, p1, _, _) = mine[0], mine[-1]
+            print(f"memory slope, --jobs {jobs}: {(p1 - p0) / ((n1 - n0) / 1e6):.0f} MiB (PSS, all processes) "
+                  "per extra million points")
+    if not same:
+        raise SystemExit("reports differ between --jobs values")
     if args.phases:
         n = rows[-1][0]
-        print(f"\nCPU time by stage, {n:,} points (one in-process run)")
+        print(f"\nCPU time by stage, {n:,} points (one in-process run, --jobs 1)")
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         subprocess.run([sys.executable, __file__, "--phase-run", "analyze", str(work / f"pipe_{n}.ply"),
-                        "--nominal-diameter-mm", "609.6", "--out", str(work / f"report_{n}_phases.json"), "--quiet"],
+                        "--nominal-diameter-mm", "609.6", "--out", str(work / f"report_{n}_phases.json"), "--quiet",
+                        "--jobs", "1"],
                        cwd=ROOT, env=env, check=True)
 
 

@@ -220,16 +220,33 @@ def batches(cloud: CloudData, order: np.ndarray | None, bounds: np.ndarray, chun
 
 def analyse_cloud(cloud: CloudData, segmenter_settings: dict, classifier_settings: dict,
                   progress: Progress | None = None, keep_points: bool = False,
-                  ring_pitch_mm: float | None = None) -> AnalysisResult:
+                  ring_pitch_mm: float | None = None, jobs: int = 1) -> AnalysisResult:
     """Run the segmenter and classifier cores over a cloud; returns the report and the per-ring
-    table (and the per-point results, for `pipescan report`)."""
+    table (and the per-point results, for `pipescan report`). With `jobs` > 1 the classifier's
+    blocks are evaluated by `jobs` - 1 worker processes beside this one (the same report)."""
     from pipescan.runtime import make_core
 
     nominal = float(segmenter_settings.get("nominal_diameter_mm", 609.6))
     check_cloud(cloud, nominal)
-    seg = make_core("segmenter", segmenter_settings)
     # offline there is no robot waiting for verdicts: longer blocks re-read less context
-    cls = make_core("defect_classifier", {"block_m": 2.0, **classifier_settings})
+    classifier_settings = {"block_m": 2.0, **classifier_settings}
+    if jobs > 1:
+        from .parallel import BlockPool
+
+        with BlockPool(classifier_settings, jobs - 1) as pool:
+            return _analyse(cloud, segmenter_settings, classifier_settings, progress, keep_points, ring_pitch_mm,
+                            pool)
+    return _analyse(cloud, segmenter_settings, classifier_settings, progress, keep_points, ring_pitch_mm, None)
+
+
+def _analyse(cloud: CloudData, segmenter_settings: dict, classifier_settings: dict, progress: Progress | None,
+             keep_points: bool, ring_pitch_mm: float | None, pool) -> AnalysisResult:
+    from pipescan.runtime import make_core
+
+    nominal = float(segmenter_settings.get("nominal_diameter_mm", 609.6))
+    seg = make_core("segmenter", segmenter_settings)
+    cls = make_core("defect_classifier", classifier_settings)
+    cls.block_runner = pool  # type: ignore[attr-defined]
     ids = ring_ids(cloud, ring_pitch_mm)
     order, bounds = _order(cloud, ids)
     del ids  # a ring number a point: not needed past the order

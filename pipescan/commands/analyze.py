@@ -24,6 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="REPORT.json")
     p.add_argument("--report-dir", metavar="DIR", help="also write the HTML report, figures and coloured PLY here")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--jobs", type=int, metavar="N", help="processes (default: the CPUs available); the report "
+                   "is the same for any N")
     p.set_defaults(func=run)
 
 
@@ -72,10 +74,15 @@ def run(args: argparse.Namespace) -> int:
     from pipescan.analysis.summary import report_json
     from pipescan.errors import InputError
 
+    from pipescan.analysis.parallel import default_jobs
+
     seg, cls = settings_from(args)
+    if args.jobs is not None and args.jobs < 1:
+        raise InputError(f"--jobs must be at least 1, got {args.jobs}")
+    jobs = args.jobs or default_jobs()
     cloud = read_cloud(args.cloud)
     result = analyse_cloud(cloud, seg, cls, ProgressLine(not args.quiet), keep_points=bool(args.report_dir),
-                           ring_pitch_mm=args.ring_pitch_mm)
+                           ring_pitch_mm=args.ring_pitch_mm, jobs=jobs)
     out = Path(args.out)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -32,7 +32,7 @@ candidate that was not found again is retracted.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterable
+from typing import Iterable, Protocol
 
 import numpy as np
 
@@ -109,6 +109,55 @@ class ZoneRecord:
     defect_ids: set[str]
 
 
+@dataclass
+class BlockResult:
+    """The rules on one block, evaluated without knowing what earlier blocks found.
+
+    The rules read the classifier's state in one place only: a single-ring event at the edge of a
+    shifted section found earlier (`known_sections`) is that section's edge ring, not a weld.
+    `probes` lists (chainage_m, margin_m) of the single-ring events that such a section would
+    have claimed; when none of the sections known at merge time covers a probe, the result is
+    the one a sequential evaluation gives."""
+
+    findings: list[Finding]
+    undecided: list[Finding]
+    probes: list[tuple[float, float]] = field(default_factory=list)
+
+
+class BlockJob(Protocol):
+    def ready(self) -> bool: ...
+
+    def result(self) -> BlockResult: ...
+
+
+class BlockRunner(Protocol):
+    """Evaluates blocks elsewhere (the offline analysis's worker processes)."""
+
+    def submit(self, rings: list["RingRecord"]) -> BlockJob: ...
+
+
+class _DoneJob:
+    def __init__(self, result: BlockResult) -> None:
+        self._result = result
+
+    def ready(self) -> bool:
+        return True
+
+    def result(self) -> BlockResult:
+        return self._result
+
+
+@dataclass
+class _PendingBlock:
+    st: "PassState"
+    rings: list["RingRecord"]
+    job: BlockJob
+    acc_lo: float
+    acc_hi: float
+    stamp: int
+    ring_id: int
+
+
 def _median(x: np.ndarray) -> float:
     k = len(x) // 2
     part = np.partition(x, k)
@@ -136,6 +185,12 @@ class Core(ServiceCore):
         self._light_mads: dict[str, list[float]] = {}
         self.rings_seen = 0
         self.last_coefficients: dict[int, np.ndarray] = {}
+        # None: every block is evaluated here, when it is due (the live service). Otherwise the
+        # blocks go to the runner and their findings are published in block order as they come
+        # back (`pipescan analyze --jobs`), which gives the same defects, revisions and ids
+        self.block_runner: BlockRunner | None = None
+        self._pending: list[_PendingBlock] = []
+        self.blocks_reevaluated = 0
 
     # -- input -----------------------------------------------------------------------------------
     def _records(self, messages: list[RingSegmentation]) -> list[RingRecord]:
@@ -255,12 +310,15 @@ class Core(ServiceCore):
                 self._advance(st, rec.chainage_m, message.stamp_ns, out, zones, final=False)
             if message.pass_end:
                 self._advance(st, rec.chainage_m, message.stamp_ns, out, zones, final=True)
+                self._collect(out, wait=True)
                 if st.kind == "rescan":
                     self._retract_unconfirmed(st, message.stamp_ns, out)
                 del self.passes[message.pass_index]
             out.append(("analysis/rescan", RescanRequests(stamp_ns=message.stamp_ns, ring_id=message.ring_id,
                                                           pass_index=message.pass_index,
                                                           pass_end=message.pass_end, zones=zones)))
+            if self._pending:
+                self._collect(out, wait=False)
         return out
 
     def on_finish(self) -> Iterable[Emit]:
@@ -269,6 +327,7 @@ class Core(ServiceCore):
             if st.rings:
                 zones: list[RescanZone] = []
                 self._advance(st, st.rings[-1].chainage_m, st.rings[-1].stamp_ns, out, zones, final=True)
+        self._collect(out, wait=True)
         self.passes.clear()
         return out
 
@@ -300,7 +359,7 @@ class Core(ServiceCore):
             last = final and sign * (far - (st.ch_max if sign > 0 else st.ch_min)) >= 0
             acc_lo = -np.inf if (st.accepted_from is None and sign > 0) or (last and sign < 0) else lo
             acc_hi = np.inf if (st.accepted_from is None and sign < 0) or (last and sign > 0) else hi
-            self._evaluate_block(st, lo - s.context_m, hi + s.context_m, acc_lo, acc_hi, stamp, out, zones)
+            self._evaluate_block(st, lo - s.context_m, hi + s.context_m, acc_lo, acc_hi, stamp, out, zones, last)
             st.accepted_from = edge
             st.next_edge = far
             # rings behind the evaluated block's context are no longer needed
@@ -310,11 +369,38 @@ class Core(ServiceCore):
                 break
 
     def _evaluate_block(self, st: PassState, lo: float, hi: float, acc_lo: float, acc_hi: float, stamp: int,
-                        out: list[Emit], zones: list[RescanZone]) -> None:
+                        out: list[Emit], zones: list[RescanZone], last: bool = False) -> None:
         rings = [r for r in st.rings if lo <= r.chainage_m <= hi]
         if len(rings) < 3:
             return
-        findings, undecided = self.analyse(rings)
+        if self.block_runner is None:
+            findings, undecided = self.analyse(rings)
+            self._accept(st, findings, undecided, acc_lo, acc_hi, stamp, out, zones)
+            return
+        # the last block of a pass: nothing else is left to do here, evaluate it here meanwhile
+        job = _DoneJob(self.analyse_block(rings, ())) if last else self.block_runner.submit(rings)
+        self._pending.append(_PendingBlock(st, rings, job, acc_lo, acc_hi, stamp, st.rings[-1].ring_id))
+
+    def _collect(self, out: list[Emit], wait: bool) -> None:
+        """Publish the findings of the blocks sent to the runner, in block order: those that are
+        back (all of them when `wait`). A block is evaluated again here, knowing what the earlier
+        blocks found, in the rare case that this knowledge could change its result."""
+        while self._pending and (wait or self._pending[0].job.ready()):
+            p = self._pending.pop(0)
+            res = p.job.result()
+            known = self._known_sections()
+            if any(g.ch_lo_m - m <= ch <= g.ch_hi_m + m for ch, m in res.probes for g in known):
+                self.blocks_reevaluated += 1
+                res = self.analyse_block(p.rings, known)
+            zones: list[RescanZone] = []
+            self._accept(p.st, res.findings, res.undecided, p.acc_lo, p.acc_hi, p.stamp, out, zones)
+            if zones:
+                out.append(("analysis/rescan", RescanRequests(stamp_ns=p.stamp, ring_id=p.ring_id,
+                                                              pass_index=p.st.pass_index, pass_end=False,
+                                                              zones=zones)))
+
+    def _accept(self, st: PassState, findings: list[Finding], undecided: list[Finding], acc_lo: float,
+                acc_hi: float, stamp: int, out: list[Emit], zones: list[RescanZone]) -> None:
         for f in findings:
             if acc_lo <= f.chainage_m < acc_hi:
                 self._publish(st, f, stamp, out, zones)
@@ -323,16 +409,27 @@ class Core(ServiceCore):
                 self._zone(st, f, f.detected_by, set(), zones)
 
     # -- the rules on one block -----------------------------------------------------------------------
+    def _known_sections(self) -> list[Finding]:
+        """Shifted sections (manufacturing defects of several rings) found so far."""
+        return [t.finding for t in self.tracked if t.status != "retracted"
+                and t.finding.type == "manufacturing_defect" and t.finding.extra.get("rings", 1) >= 2]
+
     def analyse(self, rings: list[RingRecord]) -> tuple[list[Finding], list[Finding]]:
         """Findings and undecidable zones of a run of rings of one pass."""
+        res = self.analyse_block(rings, self._known_sections())
+        return res.findings, res.undecided
+
+    def analyse_block(self, rings: list[RingRecord], known_sections: list[Finding] | tuple = ()) -> BlockResult:
+        """`analyse` given the sections found before (reads no other state of the classifier)."""
         s = self.settings
+        probes: list[tuple[float, float]] = []
         rings = sorted(rings, key=lambda r: r.chainage_m)
         counts = np.array([len(r.dev_mm) for r in rings])
         nonempty = counts > 0
         rings = [r for r, ne in zip(rings, nonempty) if ne]
         counts = counts[nonempty]
         if len(rings) < 3:
-            return [], []
+            return BlockResult([], [])
         starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
         ring_of = np.repeat(np.arange(len(rings)), counts)
         self._row_starts = np.concatenate((starts, [int(counts.sum())]))
@@ -432,7 +529,7 @@ class Core(ServiceCore):
 
 
         # -- weld failure and manufacturing defect: the ring series (eq. 13) ---------------------------
-        ring_wide = self._ring_series(rings, ring_ch, ring_ok, pitch, counts)
+        ring_wide = self._ring_series(rings, ring_ch, ring_ok, pitch, counts, known_sections, probes)
         local = [f for f in findings if f.type in ("deformation", "perforation")]
         margin = 1.5 * pitch * 1e-3
 
@@ -552,7 +649,7 @@ class Core(ServiceCore):
             findings.append(f)
         undecided += [f for f in corr if f.extra.get("undecided")]
         findings += [f for f, _ in deep_loss] + [f for f in corr if not f.extra.get("undecided")]
-        return findings, undecided
+        return BlockResult(findings, undecided, probes)
 
     # -- rule helpers ----------------------------------------------------------------------------------
     def _plane(self, ch_mm: np.ndarray, arc_mm: np.ndarray) -> np.ndarray:
@@ -660,7 +757,8 @@ class Core(ServiceCore):
                        or_lo_deg=o_lo, or_hi_deg=o_hi)
 
     def _ring_series(self, rings: list[RingRecord], ring_ch: np.ndarray, ring_ok: np.ndarray, pitch: float,
-                     counts: np.ndarray) -> list[Finding]:
+                     counts: np.ndarray, known_sections: list[Finding] | tuple,
+                     probes: list[tuple[float, float]]) -> list[Finding]:
         s = self.settings
         out: list[Finding] = []
         ch_mm = ring_ch * 1e3
@@ -703,10 +801,11 @@ class Core(ServiceCore):
                                ch_hi_m=float(ring_ch[rows].max()), ring_wide=True,
                                extra={"shift_mm": [float(shift[0]), float(shift[1])], "rings": int(len(rows)),
                                       "sigmas": ex.peak_sigmas, "row0": int(rows[0])}))
-        return self._one_ring_events(rings, out, good, cov, pitch, frame, offsets, radius)
+        return self._one_ring_events(rings, out, good, cov, pitch, frame, offsets, radius, known_sections, probes)
 
     def _one_ring_events(self, rings: list[RingRecord], found: list[Finding], good: np.ndarray, cov: np.ndarray,
-                         pitch: float, frame: PipeFrame, offsets: np.ndarray, radius: np.ndarray) -> list[Finding]:
+                         pitch: float, frame: PipeFrame, offsets: np.ndarray, radius: np.ndarray,
+                         known_sections: list[Finding] | tuple, probes: list[tuple[float, float]]) -> list[Finding]:
         """Ring-wide excursions of a single ring that covers only part of the circumference.
 
         On a partial arc a ring's radius and the centre's component along the arc's bisector are
@@ -724,9 +823,6 @@ class Core(ServiceCore):
         if not single:
             return found
         sections = [f for f in found if f.type == "manufacturing_defect" and f.extra.get("rings", 1) >= 2]
-        # a section found earlier (another block, the other pass) has edge rings here too
-        sections += [t.finding for t in self.tracked if t.status != "retracted"
-                     and t.finding.type == "manufacturing_defect" and t.finding.extra.get("rings", 1) >= 2]
         out = [f for f in found if f not in single]
         ring_ch = np.array([r.chainage_m for r in rings])
         by_row: dict[int, list[Finding]] = {}
@@ -736,6 +832,10 @@ class Core(ServiceCore):
             ch_k = float(ring_ch[row])
             if any(g.ch_lo_m - margin <= ch_k <= g.ch_hi_m + margin for g in sections):
                 continue  # the edge ring of a shifted section
+            # a section found earlier (another block, the other pass) has edge rings here too
+            if any(g.ch_lo_m - margin <= ch_k <= g.ch_hi_m + margin for g in known_sections):
+                continue
+            probes.append((ch_k, margin))
             # baseline circle: the good rings within the series baseline, not the ring's neighbours
             near = good & (np.abs(ring_ch - ch_k) * 1e3 <= s.ring_baseline_mm) & (np.abs(ring_ch - ch_k) > 1.5 * margin)
             if near.sum() < 3:
