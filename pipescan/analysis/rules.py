@@ -80,7 +80,18 @@ def union_find(n: int, pairs: np.ndarray) -> tuple[int, np.ndarray]:
 def neighbour_pairs(coords: np.ndarray, link: float, period: np.ndarray | None = None) -> np.ndarray:
     """All pairs of points closer than `link` (Euclidean), by hashing the points into cells of
     size `link` and comparing each cell with its neighbours. `period[d]` > 0 makes dimension d
-    periodic (the circumference). Returns (m, 2) index pairs i < j."""
+    periodic (the circumference). Returns (m, 2) index pairs i < j, sorted, each once."""
+    n = len(coords)
+    pairs = _close_pairs(coords, link, period)
+    if not len(pairs):
+        return pairs
+    # a periodic dimension of fewer than three cells can reach the same cell pair twice
+    flat = np.unique(pairs[:, 0] * n + pairs[:, 1])
+    return np.stack(np.divmod(flat, n), axis=1)
+
+
+def _close_pairs(coords: np.ndarray, link: float, period: np.ndarray | None = None) -> np.ndarray:
+    """`neighbour_pairs` unsorted, a pair possibly twice (enough for connected components)."""
     n, dims = coords.shape
     if n < 2:
         return np.zeros((0, 2), dtype=np.int64)
@@ -95,7 +106,10 @@ def neighbour_pairs(coords: np.ndarray, link: float, period: np.ndarray | None =
     key = ((cells - lo) * mult).sum(axis=1)
     order = np.argsort(key, kind="stable")
     skey = key[order]
-    uniq, first, cnt = np.unique(skey, return_index=True, return_counts=True)
+    # the distinct keys of the sorted keys, their first positions and counts (np.unique's answer)
+    first = np.flatnonzero(np.concatenate(([True], skey[1:] != skey[:-1])))
+    uniq = skey[first]
+    cnt = np.diff(np.concatenate((first, [n])))
     out = []
     offsets = np.stack(np.meshgrid(*[[-1, 0, 1]] * dims, indexing="ij"), axis=-1).reshape(-1, dims)
     for off in offsets:
@@ -131,10 +145,7 @@ def neighbour_pairs(coords: np.ndarray, link: float, period: np.ndarray | None =
         out.append(np.stack((np.minimum(ia[close], ib[close]), np.maximum(ia[close], ib[close])), axis=1))
     if not out:
         return np.zeros((0, 2), dtype=np.int64)
-    pairs = np.concatenate(out)
-    # a periodic dimension of fewer than three cells can reach the same cell pair twice
-    flat = np.unique(pairs[:, 0] * n + pairs[:, 1])
-    return np.stack(np.divmod(flat, n), axis=1)
+    return np.concatenate(out)
 
 
 def connected_clusters(coords: np.ndarray, link: float, period: np.ndarray | None = None,
@@ -174,7 +185,8 @@ def connected_clusters(coords: np.ndarray, link: float, period: np.ndarray | Non
     if period is not None and (period > 0).any():
         # a periodic dimension is joined in the pair test below; voxel ids stay as they are
         pass
-    pairs = neighbour_pairs(coords[rep], link, period)
+    # components do not depend on the order of the pairs nor on a pair seen twice: no sort
+    pairs = _close_pairs(coords[rep], link, period)
     vox_pairs = voxel[rep][pairs] if len(pairs) else np.zeros((0, 2), dtype=np.int64)
     vox_pairs = vox_pairs[vox_pairs[:, 0] != vox_pairs[:, 1]]
     count, vox_label = union_find(n_vox, vox_pairs)
@@ -339,8 +351,9 @@ class WallGrid:
 
     @classmethod
     def build(cls, rows: np.ndarray, cols: np.ndarray, res: np.ndarray, eligible: np.ndarray,
-              n_rows: int, n_cols: int) -> "WallGrid":
-        flat = rows[eligible] * n_cols + cols[eligible]
+              n_rows: int, n_cols: int, cells: np.ndarray | None = None) -> "WallGrid":
+        """`cells`: rows * n_cols + cols when the caller has it (builds several grids)."""
+        flat = cells[eligible] if cells is not None else rows[eligible] * n_cols + cols[eligible]
         s = np.bincount(flat, weights=res[eligible], minlength=n_rows * n_cols).reshape(n_rows, n_cols)
         n = np.bincount(flat, minlength=n_rows * n_cols).reshape(n_rows, n_cols).astype(np.float64)
         return cls(s, n, n_cols)
@@ -351,14 +364,22 @@ class WallGrid:
 
 
 def _box_sum(a: np.ndarray, k_rows: int, k_cols: int) -> np.ndarray:
+    """Running sums along the (wrapped) columns, then along the (zero-padded) rows, each as the
+    difference of two prefix sums; the prefix sums are taken in place in one padded buffer."""
     hr, hc = k_rows // 2, k_cols // 2
     n_rows, n_cols = a.shape
     if hc >= n_cols:
         hc = n_cols // 2
-    cols = np.concatenate((a[:, n_cols - hc:], a, a[:, :hc]), axis=1) if hc else a
-    c = np.cumsum(np.concatenate((np.zeros((n_rows, 1)), cols), axis=1), axis=1)
-    a = c[:, 2 * hc + 1:] - c[:, :n_cols]
-    r = np.cumsum(np.concatenate((np.zeros((hr + 1, n_cols)), a, np.zeros((hr, n_cols))), axis=0), axis=0)
+    c = np.empty((n_rows, n_cols + 2 * hc + 1))
+    c[:, 0] = 0.0
+    c[:, 1 + hc:1 + hc + n_cols] = a
+    if hc:
+        c[:, 1:1 + hc] = a[:, n_cols - hc:]
+        c[:, 1 + hc + n_cols:] = a[:, :hc]
+    np.cumsum(c, axis=1, out=c)
+    r = np.zeros((n_rows + 2 * hr + 1, n_cols))
+    np.subtract(c[:, 2 * hc + 1:], c[:, :n_cols], out=r[hr + 1:hr + 1 + n_rows])
+    np.cumsum(r, axis=0, out=r)
     return r[2 * hr + 1:] - r[:n_rows]
 
 

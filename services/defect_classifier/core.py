@@ -479,10 +479,10 @@ class Core(ServiceCore):
                 claimed[members] = True
                 # outward points around the hole are claimed too (their returns are from beyond)
                 c_arc = np.radians(circular_mean_deg(orient[members])) * self.r_nom_mm
-                d_arc = np.abs((arc - c_arc + self.circ_mm / 2) % self.circ_mm - self.circ_mm / 2)
                 reach = s.z_neighbour_mm + 0.5 * max(float(np.ptp(ch_mm[members])), f.width_mm)
-                outward_near = np.flatnonzero(valid & (dev > 0) & (np.abs(ch_mm - ch_mm[members].mean()) <= reach)
-                                              & (d_arc <= reach))
+                outward_near = np.flatnonzero(valid & (dev > 0) & (np.abs(ch_mm - ch_mm[members].mean()) <= reach))
+                d_arc = np.abs((arc[outward_near] - c_arc + self.circ_mm / 2) % self.circ_mm - self.circ_mm / 2)
+                outward_near = outward_near[d_arc <= reach]
                 if len(outward_near):
                     near = self._near(ch_mm[outward_near], arc[outward_near], ch_mm[members], arc[members],
                                       s.z_neighbour_mm / 2)
@@ -882,7 +882,9 @@ class Core(ServiceCore):
         res = np.concatenate([r.res0 for r in rings])
         windows = [(max(1, int(round(wm / pitch))) | 1, max(1, int(round(wm / s.corrosion_cell_mm))) | 1)
                    for wm in s.corrosion_windows_mm]
-        mask, _ = self._corrosion_mask(WallGrid.build(ring_of, cols, res, eligible, n_rows, n_cols), windows, sigma)
+        cells = ring_of * n_cols + cols  # the grid cell of every point, for every grid below
+        mask, _, _ = self._corrosion_mask(WallGrid.build(ring_of, cols, res, eligible, n_rows, n_cols, cells),
+                                          windows, sigma)
         if not mask.any():
             return []
         # refit the touched rings' background without the candidate cells (dilated), so that a
@@ -913,8 +915,8 @@ class Core(ServiceCore):
         keep_rows = np.repeat(ok_rows, sub_counts)
         res = res.copy()
         res[sel[keep_rows]] = refit[keep_rows]
-        grid = WallGrid.build(ring_of, cols, res, eligible, n_rows, n_cols)
-        mask, zmax = self._corrosion_mask(grid, windows, sigma)
+        grid = WallGrid.build(ring_of, cols, res, eligible, n_rows, n_cols, cells)
+        mask, zmax, boxes = self._corrosion_mask(grid, windows, sigma)
         count, labels = label_wrapped(mask)
         if count == 0:
             return []
@@ -923,16 +925,15 @@ class Core(ServiceCore):
         # and the other way round; choosing and measuring on the same points would pick cells
         # whose noise happens to be positive and overstate the depth of shallow patches.
         half = (np.arange(len(res)) & 1).astype(bool)
-        grids = (WallGrid.build(ring_of, cols, res, eligible & ~half, n_rows, n_cols),
-                 WallGrid.build(ring_of, cols, res, eligible & half, n_rows, n_cols))
+        grids = (WallGrid.build(ring_of, cols, res, eligible & ~half, n_rows, n_cols, cells),
+                 WallGrid.build(ring_of, cols, res, eligible & half, n_rows, n_cols, cells))
         fields = []  # per scale: (mean of half 0, mean of half 1, count of all, window length, width)
-        for kr, kc in windows:
+        for (kr, kc), (_, n_all) in zip(windows, boxes):
             means = []
             for g in grids:
                 sw, nw = g.box(kr, kc)
                 with np.errstate(invalid="ignore", divide="ignore"):
                     means.append(np.where(nw > 0, sw / nw, 0.0))
-            _, n_all = grid.box(kr, kc)
             fields.append((means[0], means[1], n_all, kr * pitch, kc * s.corrosion_cell_mm))
         fine = 0.5 * (fields[0][0] + fields[0][1])
         row_ch = np.array([r.chainage_m for r in rings])
@@ -993,19 +994,22 @@ class Core(ServiceCore):
         return out
 
     def _corrosion_mask(self, grid: WallGrid, windows: list[tuple[int, int]], sigma: float
-                        ) -> tuple[np.ndarray, np.ndarray]:
+                        ) -> tuple[np.ndarray, np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """(cells found, largest z of each cell, the window sums of each window)"""
         s = self.settings
         mask = np.zeros(grid.s.shape, dtype=bool)
         zmax = np.zeros(grid.s.shape)
+        boxes = []
         for kr, kc in windows:
             sw, nw = grid.box(kr, kc)
+            boxes.append((sw, nw))
             with np.errstate(invalid="ignore", divide="ignore"):
                 mean = np.where(nw > 0, sw / nw, 0.0)
                 z = np.where(nw > 0, sw / np.sqrt(np.maximum(nw, 1.0)) / max(sigma, 1e-3), 0.0)
             hit = (z >= s.corrosion_z) & (mean >= 0.5 * s.corrosion_report_min_mm) & (nw >= s.corrosion_min_window_points)
             mask |= hit
             zmax = np.maximum(zmax, z)
-        return mask, zmax
+        return mask, zmax, boxes
 
     def _corrosion_eq12(self, ring_of: np.ndarray, ch: np.ndarray, orient: np.ndarray, dev: np.ndarray,
                         arc: np.ndarray, ch_mm: np.ndarray, eligible: np.ndarray) -> list[Finding]:

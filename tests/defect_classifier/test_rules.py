@@ -83,3 +83,67 @@ def test_shapes_of_point_sets():
     assert length == pytest.approx(np.hypot(20, 2), rel=1e-6) and width < 1e-9
     start, end, w = circular_span_deg(np.array([350.0, 5.0, 10.0]))
     assert (start, end, w) == (350.0, 10.0, 20.0)
+
+
+# -- the optimised rule helpers give exactly what the plain versions give -----------------------
+
+def plain_box_sum(a, k_rows, k_cols):
+    """The window sums as first written: concatenated copies, then prefix sums."""
+    hr, hc = k_rows // 2, k_cols // 2
+    n_rows, n_cols = a.shape
+    if hc >= n_cols:
+        hc = n_cols // 2
+    cols = np.concatenate((a[:, n_cols - hc:], a, a[:, :hc]), axis=1) if hc else a
+    c = np.cumsum(np.concatenate((np.zeros((n_rows, 1)), cols), axis=1), axis=1)
+    a = c[:, 2 * hc + 1:] - c[:, :n_cols]
+    r = np.cumsum(np.concatenate((np.zeros((hr + 1, n_cols)), a, np.zeros((hr, n_cols))), axis=0), axis=0)
+    return r[2 * hr + 1:] - r[:n_rows]
+
+
+def plain_clusters(coords, link, period=None, dense=32):
+    """Single linkage through the sorted, deduplicated pairs of `neighbour_pairs` (as first written)."""
+    from pipescan.analysis.rules import union_find
+
+    n, dims = coords.shape
+    side = link / np.sqrt(dims)
+    period = np.zeros(dims) if period is None else period
+    cells = np.floor(coords / side).astype(np.int64)
+    n_cells = np.where(period > 0, np.maximum(np.floor(period / side).astype(np.int64), 1), 0)
+    cells = np.where(n_cells > 0, cells % np.maximum(n_cells, 1), cells)
+    lo = cells.min(axis=0)
+    mult = np.concatenate(([1], np.cumprod((cells.max(axis=0) - lo + 1)[:-1])))
+    vox_keys, voxel = np.unique(((cells - lo) * mult).sum(axis=1), return_inverse=True)
+    if len(vox_keys) == 1:
+        return 1, np.zeros(n, dtype=np.int64)
+    order = np.argsort(voxel, kind="stable")
+    counts = np.bincount(voxel)
+    rank = np.arange(n) - np.repeat(np.concatenate(([0], np.cumsum(counts)[:-1])), counts)
+    stride = np.repeat(np.maximum(1, counts // dense), counts)
+    rep = order[(rank % stride == 0) & (rank // stride < dense)]
+    pairs = neighbour_pairs(coords[rep], link, period)
+    vox_pairs = voxel[rep][pairs] if len(pairs) else np.zeros((0, 2), dtype=np.int64)
+    count, lab = union_find(len(vox_keys), vox_pairs[vox_pairs[:, 0] != vox_pairs[:, 1]])
+    return count, lab[voxel]
+
+
+def test_window_sums_equal_the_plain_ones_bit_for_bit():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        shape = (int(rng.integers(1, 50)), int(rng.integers(1, 70)))
+        a = rng.normal(size=shape) * (rng.random(shape) < 0.7)
+        k_rows, k_cols = int(rng.integers(0, 12)) | 1, int(rng.integers(0, 2 * shape[1] + 3)) | 1
+        assert np.array_equal(WallGrid(a, a, shape[1]).box(k_rows, k_cols)[0], plain_box_sum(a, k_rows, k_cols))
+
+
+def test_clusters_equal_those_through_the_sorted_pairs():
+    rng = np.random.default_rng(4)
+    for trial in range(150):
+        dims = int(rng.integers(2, 4))
+        p = rng.random((int(rng.integers(2, 500)), dims)) * rng.uniform(5, 100)
+        if trial % 3 == 0:
+            p = np.round(p)  # coincident points, full voxels
+        period = np.array([0.0, rng.choice([0.0, 4.0, 20.0, 100.0])] + [0.0] * (dims - 2))
+        link, dense = float(rng.uniform(0.5, 8.0)), int(rng.integers(1, 40))
+        n, lab = connected_clusters(p, link, period, dense)
+        n0, lab0 = plain_clusters(p, link, period, dense)
+        assert n == n0 and np.array_equal(lab, lab0)
