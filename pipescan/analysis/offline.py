@@ -267,7 +267,10 @@ def _analyse(cloud: CloudData, segmenter_settings: dict, classifier_settings: di
         for stream, msg in cls.process_many(segs):  # type: ignore[attr-defined]
             if stream == "analysis/defects":
                 defect_msgs.append(msg)
-        table.add(segs, getattr(cls, "last_coefficients", None))
+        if pool is None:
+            table.add(segs, getattr(cls, "last_coefficients", None))
+        else:  # the classifier fits the rings' backgrounds with their blocks, in the workers
+            table.add(segs, later=True)
         if keep_points:
             for r in segs:
                 pts = r.points
@@ -283,6 +286,8 @@ def _analyse(cloud: CloudData, segmenter_settings: dict, classifier_settings: di
     for stream, msg in cls.on_finish():
         if stream == "analysis/defects":
             defect_msgs.append(msg)
+    if pool is not None:
+        table.fill(cls.ring_coefficients)  # type: ignore[attr-defined]
     if rings_ok < 0.5 * rings_total:
         raise InputError(f"{cloud.path}: not a pipe: only {rings_ok} of {rings_total} rings fit a circle of the "
                          f"nominal diameter {nominal:g} mm")

@@ -2,10 +2,11 @@
 
 The main process reads the cloud, segments its rings and builds the classifier's ring records
 (sequential work: the axis window and the light baseline run along the pipe); each block of
-rings that falls due is sent to a worker, which applies the rules to it with a classifier core
-of the same settings (`Core.analyse_block`: the rules read nothing of the classifier's state but
-the sections found earlier, which the main process checks when it publishes the blocks, in
-block order). Which process evaluated a block does not change a byte of the report.
+rings that falls due is sent to a worker, which fits the rings' wall backgrounds (a fit per ring)
+and applies the rules to the block with a classifier core of the same settings
+(`services.defect_classifier.core.evaluate_block`: the rules read nothing of the classifier's
+state but the sections found earlier, which the main process checks when it publishes the
+blocks, in block order). Which process evaluated a block does not change a byte of the report.
 
 Workers are forked (they inherit the imported modules: no second start-up) and get their jobs
 through a queue whose feeder thread writes while the main process goes on segmenting.
@@ -33,6 +34,7 @@ def default_jobs() -> int:
 
 def _worker(settings: dict, jobs: Any, results: Any) -> None:
     from pipescan.runtime import make_core
+    from services.defect_classifier.core import evaluate_block
 
     core = make_core("defect_classifier", settings)
     while True:
@@ -41,7 +43,7 @@ def _worker(settings: dict, jobs: Any, results: Any) -> None:
             break
         job_id, rings = job
         try:
-            res = core.analyse_block(rings, ())  # type: ignore[attr-defined]
+            res = evaluate_block(core, rings)  # type: ignore[arg-type]
         except Exception:  # noqa: BLE001 - reported to the main process, which raises it
             results.put((job_id, None, traceback.format_exc()))
             continue

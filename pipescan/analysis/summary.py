@@ -42,12 +42,29 @@ class RingStats:
     coverage_deg: list[float] = field(default_factory=list)
     ok: list[bool] = field(default_factory=list)
     points: int = 0
+    _later: dict[int, tuple[int, float]] = field(default_factory=dict)  # ring id -> (row, radius m)
 
-    def add(self, rings: list[RingSegmentation], coefficients: dict[int, np.ndarray] | None = None) -> None:
+    def add(self, rings: list[RingSegmentation], coefficients: dict[int, np.ndarray] | None = None,
+            later: bool = False) -> None:
         """Fit each ring's low harmonics to its inlier deviations: the constant corrects the
         circle's diameter to the mean wall, the second harmonic is the ovality (odd harmonics
-        cancel in a diameter). `coefficients` by ring id, when the classifier has fitted them."""
+        cancel in a diameter). `coefficients` by ring id, when the classifier has fitted them;
+        `later`: the classifier fits them later, `fill` gives them (the rings' ids are unique)."""
         if not rings:
+            return
+        if later:
+            self.points += sum(r.points.rows for r in rings)
+            for r in rings:
+                ok = r.radius_m > 0 and r.inliers > 0
+                if ok:
+                    if r.ring_id in self._later:
+                        raise ValueError(f"ring id {r.ring_id} twice in a table filled later")
+                    self._later[r.ring_id] = (len(self.ok), r.radius_m)
+                self.ok.append(ok)
+                self.chainage_m.append(r.chainage_m)
+                self.coverage_deg.append(r.coverage_deg)
+                self.diameter_mm.append(float("nan"))
+                self.amp2_mm.append(float("nan"))
             return
         counts = np.array([r.points.rows for r in rings])
         self.points += int(counts.sum())
@@ -76,6 +93,14 @@ class RingStats:
             self.coverage_deg.append(r.coverage_deg)
             self.diameter_mm.append(2.0 * (r.radius_m * 1e3 + coef[k, 0]) if ok else float("nan"))
             self.amp2_mm.append(float(np.hypot(coef[k, 3], coef[k, 4])) if ok else float("nan"))
+
+    def fill(self, coefficients: dict[int, np.ndarray]) -> None:
+        """The classifier's coefficients for the rings added `later` (each must have them)."""
+        for ring_id, (row, radius_m) in self._later.items():
+            c = coefficients[ring_id]
+            self.diameter_mm[row] = 2.0 * (radius_m * 1e3 + c[0])
+            self.amp2_mm[row] = float(np.hypot(c[3], c[4]))
+        self._later.clear()
 
     def __len__(self) -> int:
         return len(self.ok)

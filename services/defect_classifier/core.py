@@ -74,6 +74,7 @@ class RingRecord:
     centre_m: np.ndarray = field(default_factory=lambda: np.zeros(3))    # fitted centre, CCS1
     noise_mm: float = 0.0       # noise about the ring's wall shape (sigma_mm holds its ovality too)
     axis_dir: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0]))
+    fitted: bool = False        # res0, coef0 and noise_mm are those of the fitted background
 
 
 @dataclass
@@ -122,6 +123,16 @@ class BlockResult:
     findings: list[Finding]
     undecided: list[Finding]
     probes: list[tuple[float, float]] = field(default_factory=list)
+    coefficients: dict[int, np.ndarray] = field(default_factory=dict)  # the rings' fitted backgrounds
+
+
+def evaluate_block(core: "Core", rings: list["RingRecord"]) -> BlockResult:
+    """What a block runner does with a block: fit the backgrounds of its rings that have none yet,
+    then apply the rules, not knowing what earlier blocks found."""
+    coefficients = core.fit_backgrounds(rings)
+    res = core.analyse_block(rings, ())
+    res.coefficients = coefficients
+    return res
 
 
 class BlockJob(Protocol):
@@ -191,11 +202,25 @@ class Core(ServiceCore):
         self.block_runner: BlockRunner | None = None
         self._pending: list[_PendingBlock] = []
         self.blocks_reevaluated = 0
+        # with a runner the rings' backgrounds are fitted with their blocks (elsewhere); those of
+        # rings that no block took are fitted here at the pass end. Their coefficients by ring id:
+        self.ring_coefficients: dict[int, np.ndarray] = {}
+        self._unfitted: dict[int, RingRecord] = {}
 
     # -- input -----------------------------------------------------------------------------------
     def _records(self, messages: list[RingSegmentation]) -> list[RingRecord]:
         """Ring records of consecutive rings; the low-harmonic background of every ring is fitted
-        in one vectorised call."""
+        in one vectorised call (with a block runner: later, with the block)."""
+        recs = self._plain_records(messages)
+        if self.block_runner is None:
+            self.last_coefficients = self.fit_backgrounds(recs)
+        else:
+            self.last_coefficients = {}
+            self._unfitted.update((id(r), r) for r in recs if r.ok and len(r.dev_mm))
+        return recs
+
+    def _plain_records(self, messages: list[RingSegmentation]) -> list[RingRecord]:
+        """Ring records without their background (the running light baseline is sequential)."""
         s = self.settings
         recs = []
         for m in messages:
@@ -239,7 +264,14 @@ class Core(ServiceCore):
                 dev_mm=dev, label=arrays["label"], light_excess=light - base,
                 light_threshold=max(s.light_limit, s.light_sigmas * noise), xyz=xyz, res0=dev,
                 centre_m=np.asarray(m.centre_m, dtype=np.float64), axis_dir=axis))
-        fit = [r for r in recs if r.ok and len(r.dev_mm)]
+        return recs
+
+    def fit_backgrounds(self, recs: list[RingRecord]) -> dict[int, np.ndarray]:
+        """Fit the low-harmonic background of each ring with a fit that has none yet (res0, coef0,
+        noise_mm); returns the coefficients by ring id. Every step is per ring (sums by ring, one
+        5x5 solve a ring), so a ring gets the same background whichever rings it is fitted with."""
+        s = self.settings
+        fit = [r for r in recs if r.ok and len(r.dev_mm) and not r.fitted]
         if fit:
             counts = np.array([len(r.dev_mm) for r in fit])
             orient = np.concatenate([r.orient_deg for r in fit])
@@ -283,11 +315,10 @@ class Core(ServiceCore):
                 r.res0 = part
                 r.coef0 = c
                 r.noise_mm = float(min(nz, r.sigma_mm)) if nz > 0 else r.sigma_mm
+                r.fitted = True
             # the rings' low harmonics, for a caller that also wants ovality (pipescan analyze)
-            self.last_coefficients = {r.ring_id: c for r, c in zip(fit, coef)}
-        else:
-            self.last_coefficients = {}
-        return recs
+            return {r.ring_id: c for r, c in zip(fit, coef)}
+        return {}
 
     def on_message(self, stream: str, message: Message) -> Iterable[Emit]:
         if not isinstance(message, RingSegmentation):
@@ -377,8 +408,10 @@ class Core(ServiceCore):
             findings, undecided = self.analyse(rings)
             self._accept(st, findings, undecided, acc_lo, acc_hi, stamp, out, zones)
             return
+        for r in rings:
+            self._unfitted.pop(id(r), None)
         # the last block of a pass: nothing else is left to do here, evaluate it here meanwhile
-        job = _DoneJob(self.analyse_block(rings, ())) if last else self.block_runner.submit(rings)
+        job = _DoneJob(evaluate_block(self, rings)) if last else self.block_runner.submit(rings)
         self._pending.append(_PendingBlock(st, rings, job, acc_lo, acc_hi, stamp, st.rings[-1].ring_id))
 
     def _collect(self, out: list[Emit], wait: bool) -> None:
@@ -388,9 +421,11 @@ class Core(ServiceCore):
         while self._pending and (wait or self._pending[0].job.ready()):
             p = self._pending.pop(0)
             res = p.job.result()
+            self.ring_coefficients.update(res.coefficients)
             known = self._known_sections()
             if any(g.ch_lo_m - m <= ch <= g.ch_hi_m + m for ch, m in res.probes for g in known):
                 self.blocks_reevaluated += 1
+                self.fit_backgrounds(p.rings)  # the same backgrounds as the runner's
                 res = self.analyse_block(p.rings, known)
             zones: list[RescanZone] = []
             self._accept(p.st, res.findings, res.undecided, p.acc_lo, p.acc_hi, p.stamp, out, zones)
@@ -398,6 +433,9 @@ class Core(ServiceCore):
                 out.append(("analysis/rescan", RescanRequests(stamp_ns=p.stamp, ring_id=p.ring_id,
                                                               pass_index=p.st.pass_index, pass_end=False,
                                                               zones=zones)))
+        if wait and self._unfitted:  # rings no block took (a run too short for one)
+            self.ring_coefficients.update(self.fit_backgrounds(list(self._unfitted.values())))
+            self._unfitted.clear()
 
     def _accept(self, st: PassState, findings: list[Finding], undecided: list[Finding], acc_lo: float,
                 acc_hi: float, stamp: int, out: list[Emit], zones: list[RescanZone]) -> None:

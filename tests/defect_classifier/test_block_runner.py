@@ -8,7 +8,7 @@ import pytest
 
 from pipescan.analysis.rules import Finding
 from services.defect_classifier.config import DefectClassifierSettings
-from services.defect_classifier.core import BlockResult, Core, Tracked, _DoneJob
+from services.defect_classifier.core import BlockResult, Core, Tracked, _DoneJob, evaluate_block
 from services.segmenter.config import SegmenterSettings
 from services.segmenter.core import Core as Segmenter
 from tests.analysis.synthetic import DefectSpec, PipeSpec, batches, generate
@@ -47,10 +47,10 @@ class Speculative:
 
     def submit(self, block_rings):
         self.jobs += 1
-        res = self.core.analyse_block(block_rings, ())
+        res = evaluate_block(self.core, block_rings)
         self.probes += res.probes
         if self.spoil and any(self.spoil[0] - m <= ch <= self.spoil[1] + m for ch, m in res.probes):
-            res = BlockResult([], [], res.probes)
+            res = BlockResult([], [], res.probes, res.coefficients)
         return _DoneJob(res)
 
 
@@ -95,3 +95,43 @@ def test_a_block_whose_result_a_known_section_changes_is_evaluated_again(rings):
         core, defects, zones = run(rings, runner=True, seed_section=section, spoil=spoil)
         assert core.blocks_reevaluated >= 1
         assert defects == seq_defects and zones == seq_zones
+
+
+def test_a_ring_gets_the_same_background_whichever_rings_it_is_fitted_with(rings):
+    def fitted(groups):
+        core = Core(DefectClassifierSettings(nominal_diameter_mm=D_MM))
+        core.block_runner = Speculative(core)  # records without backgrounds
+        recs = core._records(rings)
+        coefs = {}
+        for g in groups(recs):
+            coefs.update(core.fit_backgrounds(g))
+        return recs, coefs
+
+    chunked, c_chunked = fitted(lambda recs: [recs[k:k + 32] for k in range(0, len(recs), 32)])
+    whole, c_whole = fitted(lambda recs: [recs])
+    single, c_single = fitted(lambda recs: [[r] for r in recs])
+    assert len(c_whole) > 100 and c_whole.keys() == c_chunked.keys() == c_single.keys()
+    for a, b, c in zip(chunked, whole, single):
+        assert a.fitted == b.fitted == c.fitted
+        assert np.array_equal(a.res0, b.res0, equal_nan=True) and np.array_equal(a.res0, c.res0, equal_nan=True)
+        assert np.array_equal(a.coef0, b.coef0) and np.array_equal(a.coef0, c.coef0)
+        assert a.noise_mm == b.noise_mm == c.noise_mm
+    # and the same as the sequential classifier's, fitted chunk by chunk as the rings arrive
+    seq = Core(DefectClassifierSettings(nominal_diameter_mm=D_MM))
+    for k in range(0, len(rings), 32):
+        for r, a in zip(seq._records(rings[k:k + 32]), chunked[k:k + 32]):
+            assert np.array_equal(r.res0, a.res0, equal_nan=True) and r.noise_mm == a.noise_mm
+        assert all(np.array_equal(c, c_single[i]) for i, c in seq.last_coefficients.items())
+
+
+def test_rings_that_no_block_takes_still_get_their_backgrounds(rings):
+    seq = Core(DefectClassifierSettings(nominal_diameter_mm=D_MM))
+    seq.process_many(rings[:2])
+    expected = dict(seq.last_coefficients)
+    core = Core(DefectClassifierSettings(nominal_diameter_mm=D_MM))
+    core.block_runner = Speculative(core)
+    core.process_many(rings[:2])
+    list(core.on_finish())
+    assert core.block_runner.jobs == 0 and len(expected) == 2
+    assert core.ring_coefficients.keys() == expected.keys()
+    assert all(np.array_equal(core.ring_coefficients[k], v) for k, v in expected.items())
