@@ -6,13 +6,12 @@ Each cloud: 609.6 mm pipe, rings every 5 mm with 1 mm point spacing (1915 points
 noise, 0.3 % spurious returns, one defect of every Table 1 type a metre; written as a binary
 PLY (float x, y, z, light; int ring) and analysed by the real command in a fresh process:
 the time is the whole command (start-up and file read included). Memory: the peak resident set
-of the command's main process (getrusage) and the peak of the whole process tree's proportional
-set size (main process and its analysis workers, sampled from /proc every 10 ms; PSS splits the
-pages a forked worker shares with its parent, so the sum is the memory the command holds).
-Each size and `--jobs` value runs `--repeat` times; the table shows the run with the least wall
-time and, separately, the least CPU time (user + system of the command and its workers: on a
-shared machine the wall time holds other processes' load, the CPU time does not), and the
-1-minute load average before the runs of each row.
+of the command (getrusage of the child; its --jobs are threads) and the peak proportional set
+size of its process tree (sampled from /proc every 10 ms; the same figure unless something
+forks). Each size and `--jobs` value runs `--repeat` times; the table shows the run with the
+least wall time and, separately, the least CPU time (user + system: on a shared machine the
+wall time holds other processes' load, the CPU time does not), and the 1-minute load average
+before the runs of each row. The reports of every --jobs value must be byte-identical.
 `--phases` then runs the largest cloud once more in-process with a CPU-time breakdown by stage
 (start-up, file read, checks, ring grouping, point tables, segmenter, circle fits inside it,
 classifier, report).
@@ -99,7 +98,7 @@ class TreeMemory(threading.Thread):
 
 
 def run(ply: Path, out: Path, jobs: int) -> tuple[float, float, float, float]:
-    """(wall s, peak RSS of the main process MiB, CPU s of the process tree, peak PSS of the tree MiB)"""
+    """(wall s, peak RSS MiB, CPU s, peak PSS of the process tree MiB)"""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "pipescan", "analyze", str(ply), "--nominal-diameter-mm", "609.6",
@@ -107,7 +106,7 @@ def run(ply: Path, out: Path, jobs: int) -> tuple[float, float, float, float]:
                             stderr=subprocess.PIPE)
     mem = TreeMemory(proc.pid)
     mem.start()
-    _, status, usage = os.wait4(proc.pid, 0)  # the workers are waited for by the command: included
+    _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     mem.stop.set()
     mem.join()
@@ -227,7 +226,7 @@ def main() -> None:
     print(f"pipescan analyze, whole command (start-up and PLY read included), fresh process per run, best of "
           f"{args.repeat} (wall and CPU each), memory the largest of the runs; {os.cpu_count()} CPUs")
     print(f"{'points':>10} {'rings':>5} {'defects':>7} {'jobs':>4} {'load':>5} | {'wall s':>6} {'M pts/s':>7} | "
-          f"{'CPU s':>6} {'M pts/CPU s':>11} | {'RSS main MiB':>12} {'PSS all MiB':>11} {'PSS MiB/M pts':>13}")
+          f"{'CPU s':>6} {'M pts/CPU s':>11} | {'peak RSS MiB':>12} {'PSS MiB':>11} {'PSS MiB/M pts':>13}")
     for n, jobs, load, wall, cpu, rss, pss, nd, nr in rows:
         print(f"{n:>10,} {nr:>5} {nd:>7} {jobs:>4} {load:>5.2f} | {wall:>6.2f} {n / wall / 1e6:>7.2f} | "
               f"{cpu:>6.2f} {n / cpu / 1e6:>11.2f} | {rss:>12.0f} {pss:>11.0f} {pss / (n / 1e6):>13.0f}")
@@ -238,7 +237,7 @@ def main() -> None:
         mine = [r for r in rows if r[1] == jobs]
         if len(mine) >= 2:
             (n0, *_, p0, _, _), (n1, *_, p1, _, _) = mine[0], mine[-1]
-            print(f"memory slope, --jobs {jobs}: {(p1 - p0) / ((n1 - n0) / 1e6):.0f} MiB (PSS, all processes) "
+            print(f"memory slope, --jobs {jobs}: {(p1 - p0) / ((n1 - n0) / 1e6):.0f} MiB (PSS) "
                   "per extra million points")
     if not same:
         raise SystemExit("reports differ between --jobs values")

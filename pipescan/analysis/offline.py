@@ -223,7 +223,7 @@ def analyse_cloud(cloud: CloudData, segmenter_settings: dict, classifier_setting
                   ring_pitch_mm: float | None = None, jobs: int = 1) -> AnalysisResult:
     """Run the segmenter and classifier cores over a cloud; returns the report and the per-ring
     table (and the per-point results, for `pipescan report`). With `jobs` > 1 the classifier's
-    blocks are evaluated by `jobs` - 1 worker processes beside this one (the same report)."""
+    blocks are evaluated by `jobs` - 1 worker threads beside this one (the same report)."""
     from pipescan.runtime import make_core
 
     nominal = float(segmenter_settings.get("nominal_diameter_mm", 609.6))
@@ -231,9 +231,9 @@ def analyse_cloud(cloud: CloudData, segmenter_settings: dict, classifier_setting
     # offline there is no robot waiting for verdicts: longer blocks re-read less context
     classifier_settings = {"block_m": 2.0, **classifier_settings}
     if jobs > 1:
-        from .parallel import BlockPool
+        from .parallel import BlockThreads
 
-        with BlockPool(classifier_settings, jobs - 1) as pool:
+        with BlockThreads(classifier_settings, jobs - 1) as pool:
             return _analyse(cloud, segmenter_settings, classifier_settings, progress, keep_points, ring_pitch_mm,
                             pool)
     return _analyse(cloud, segmenter_settings, classifier_settings, progress, keep_points, ring_pitch_mm, None)

@@ -228,18 +228,19 @@ def series_excursions(ch_mm: np.ndarray, values: np.ndarray, ok: np.ndarray, bas
     if e_rings >= w_rings:
         e_rings = w_rings - 1
     offsets = np.concatenate((np.arange(-w_rings, -e_rings), np.arange(e_rings + 1, w_rings + 1)))
-    import warnings
 
     def against_baseline(masked: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Excursions from the windowed median of the rings not masked."""
         vm = np.where(masked[:, None], np.nan, v)
         padded = np.concatenate((np.full((w_rings, v.shape[1]), np.nan), vm, np.full((w_rings, v.shape[1]), np.nan)))
         windows = padded[np.arange(len(v))[:, None] + w_rings + offsets[None, :]]      # (n, 2(W-E), d)
+        # a ring's components are missing together, so component 0 counts for all of them; the
+        # median of the windows with too few rings is not taken (no all-NaN warning to silence,
+        # whose global filters are not thread-safe: blocks are evaluated in threads)
         enough = np.isfinite(windows[:, :, 0]).sum(axis=1) >= 3
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            base = np.nanmedian(windows, axis=1)
-        base[~enough] = np.nan
+        base = np.full((len(v), v.shape[1]), np.nan)
+        if enough.any():
+            base[enough] = np.nanmedian(windows[enough], axis=1)
         exc = v - base
         return exc, np.sqrt((exc * exc).sum(axis=1)), np.isfinite(base).all(axis=1)
 

@@ -24,8 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="REPORT.json")
     p.add_argument("--report-dir", metavar="DIR", help="also write the HTML report, figures and coloured PLY here")
     p.add_argument("--quiet", action="store_true", help="no progress line")
-    p.add_argument("--jobs", type=int, metavar="N", help="processes (default: the CPUs available); the report "
-                   "is the same for any N")
+    p.add_argument("--jobs", type=int, metavar="N", help="threads (default: the CPUs available): the main one "
+                   "segments, N - 1 evaluate the classifier's blocks; the report is the same for any N")
     p.set_defaults(func=run)
 
 
@@ -66,6 +66,23 @@ class ProgressLine:
         sys.stderr.flush()
 
 
+def keep_freed_memory() -> None:
+    """Ask glibc's allocator to keep freed blocks up to 32 MiB for reuse instead of returning them
+    to the system: the analysis allocates and frees chunk- and block-sized arrays all along, and
+    every block returned is faulted in again, page by page, at the next allocation (some 0.1 s
+    of system time on two million points). Elsewhere than glibc, nothing changes."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    mallopt(m_mmap_threshold, 32 << 20)   # glibc's largest allowed value
+    mallopt(m_trim_threshold, 1 << 30)
+
+
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -80,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"--jobs must be at least 1, got {args.jobs}")
     jobs = args.jobs or default_jobs()
+    keep_freed_memory()
     cloud = read_cloud(args.cloud)
     result = analyse_cloud(cloud, seg, cls, ProgressLine(not args.quiet), keep_points=bool(args.report_dir),
                            ring_pitch_mm=args.ring_pitch_mm, jobs=jobs)

@@ -223,6 +223,7 @@ class Core(ServiceCore):
         """Ring records without their background (the running light baseline is sequential)."""
         s = self.settings
         recs = []
+        frames: dict[tuple[float, float, float], PipeFrame] = {}
         for m in messages:
             # the table's layout and size are validated with the message: columns agree in length
             pts = m.points
@@ -251,7 +252,9 @@ class Core(ServiceCore):
                 del mads[:-s.light_baseline_rings]
             ok = m.radius_m > 0 and m.inliers > 0
             axis = np.asarray(m.axis_dir)
-            frame = PipeFrame.about(axis)
+            frame = frames.get(m.axis_dir)
+            if frame is None:  # the segmenter gives a run of rings one axis
+                frame = frames[m.axis_dir] = PipeFrame.about(axis)
             d = np.asarray(m.centre_m) - np.asarray(m.axis_point_m)
             d = d - (d @ frame.axis) * frame.axis
             offset = np.array([d @ frame.y, d @ frame.z]) * 1e3

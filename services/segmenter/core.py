@@ -31,7 +31,7 @@ from pipescan.analysis.circle import CircleFits, coverage_deg, fit_circles, seed
 from pipescan.errors import RejectedMessage
 from pipescan.runtime import Emit, ServiceCore
 from schemas import (FLAG_INVALID, FLAG_UNRELIABLE_MOTION, LABEL_INLIER, LABEL_OUTER_OUTLIER,
-                     LABEL_POSSIBLE_DEFECT, LABEL_SPURIOUS, LABEL_UNRELIABLE, Message, PointBatch,
+                     LABEL_POSSIBLE_DEFECT, LABEL_SPURIOUS, LABEL_UNRELIABLE, RING_LAYOUT, Message, PointBatch,
                      RingSegmentation, RingTable)
 
 from .config import SegmenterSettings
@@ -131,12 +131,13 @@ class Core(ServiceCore):
         point_index = pts["point_index"]
         light = pts["light"]
         flags = pts["flags"]
-        finite = np.isfinite(xyz).all(axis=1)
+        f3 = np.isfinite(xyz)
+        finite = f3[:, 0] & f3[:, 1] & f3[:, 2]  # .all(axis=1), without a reduction per row
         if not finite[(flags & FLAG_INVALID) == 0].all():
             raise RejectedMessage("nan_points", "non-finite coordinates on points not flagged invalid")
         if not np.isfinite(light).all():
             raise RejectedMessage("nan_light", "non-finite light values")
-        if n > 1 and (np.diff(point_index.astype(np.int64)) < 0).any():  # scan order matters (Z rule)
+        if n > 1 and (point_index[1:] < point_index[:-1]).any():  # scan order matters (Z rule)
             order = np.argsort(point_index, kind="stable")
             xyz, light, flags, finite = xyz[order], light[order], flags[order], finite[order]
             point_index = point_index[order]
@@ -161,7 +162,8 @@ class Core(ServiceCore):
         finite = np.concatenate([r.finite for r in rings]) if len(rings) > 1 else rings[0].finite
         usable = np.concatenate([r.usable for r in rings]) if len(rings) > 1 else rings[0].usable
         ring_of = np.repeat(np.arange(len(rings)), counts)
-        xyz_f = np.where(finite[:, None], xyz, 0.0)
+        all_finite = bool(finite.all())
+        xyz_f = xyz if all_finite else np.where(finite[:, None], xyz, 0.0)
         step = max(1, len(xyz) // 512)  # where along the axis this run is: a sample is enough
         sample = xyz_f[::step][usable[::step]]
         s_guess = float((sample @ self.axis.default_dir).mean()) if len(sample) else 0.0
@@ -180,6 +182,7 @@ class Core(ServiceCore):
                                s.band_sigmas, self.radius_bounds, s.refine_rounds, s.min_ring_points,
                                max_fit_points=s.max_fit_points)
         n_rings = len(rings)
+        bounds = np.concatenate(([0], np.cumsum(counts)))
         ok = np.zeros(n_rings, dtype=bool)
         centre = np.zeros((n_rings, 2))
         radius = np.zeros(n_rings)
@@ -195,11 +198,12 @@ class Core(ServiceCore):
         self.rings += n_rings
 
         # -- residuals of every point about its ring's circle ------------------------------------
-        c_pt = centre[ring_of]
-        dy = yz[:, 0] - c_pt[:, 0]
-        dz = yz[:, 1] - c_pt[:, 1]
-        e = np.sqrt(dy * dy + dz * dz) - radius[ring_of]
-        in_band = usable & ok[ring_of] & (np.abs(e) <= band[ring_of])
+        # (per-ring values at every point by a repeat: cheaper than a gather by ring_of)
+        dy = yz[:, 0] - np.repeat(centre[:, 0], counts)
+        dz = yz[:, 1] - np.repeat(centre[:, 1], counts)
+        e = np.sqrt(dy * dy + dz * dz) - np.repeat(radius, counts)
+        ok_pt = np.repeat(ok, counts)
+        in_band = usable & ok_pt & (np.abs(e) <= np.repeat(band, counts))
         wall = in_band
         # coverage from a stride of the wall points (0.5 degree bins need no more than ~1500)
         cstep = max(1, int(counts.max()) // 1500)
@@ -226,14 +230,14 @@ class Core(ServiceCore):
             e[mask_k] = np.sqrt(dy[mask_k] ** 2 + dz[mask_k] ** 2) - radius[k]
 
         # -- labels (eq. 20 and the Z rule) ---------------------------------------------------
-        band_pt = band[ring_of]
+        band_pt = np.repeat(band, counts)
         lab = np.where(e > band_pt, LABEL_OUTER_OUTLIER,
                        np.where(e < -band_pt, LABEL_POSSIBLE_DEFECT, LABEL_INLIER)).astype(np.uint8)
-        good_pt = usable & ok[ring_of]
+        good_pt = usable & ok_pt
         lab[spurious_by_z_rule(xyz, good_pt & (lab == LABEL_POSSIBLE_DEFECT), ring_of,
                                s.z_neighbour_mm * 1e-3)] = LABEL_SPURIOUS
         label = np.where(good_pt, lab, LABEL_UNRELIABLE).astype(np.uint8)
-        deviation = np.where(finite & ok[ring_of], e * 1e3, np.nan).astype(np.float32)
+        deviation = np.where(finite & ok_pt, e * 1e3, np.nan).astype(np.float32)
 
         # -- rings whose fit failed: orientation about the expected axis still locates light ------
         for k in np.flatnonzero(~ok):
@@ -249,12 +253,15 @@ class Core(ServiceCore):
                 centre[k] = yz[fin_k].mean(axis=0)
             dy[mask_k] = yz[mask_k, 0] - centre[k, 0]
             dz[mask_k] = yz[mask_k, 1] - centre[k, 1]
-        orient = np.where(finite, orientation_deg(dy, dz), 0.0).astype(np.float32)
+        orient = orientation_deg(dy, dz)
+        orient = (orient if all_finite else np.where(finite, orient, 0.0)).astype(np.float32)
         orient[orient >= 360.0] = 0.0  # float32 rounding of 359.99999
-        chain = np.where(finite, s.start_chainage_m + s_ax, np.nan)
+        chain = s.start_chainage_m + s_ax
+        if not all_finite:
+            chain = np.where(finite, chain, np.nan)
+        inliers = np.bincount(ring_of[in_band], minlength=n_rings)
 
         out = []
-        bounds = np.concatenate(([0], np.cumsum(counts)))
         centres3 = [frame.lift(centre[k], float(s_mid[k])) for k in range(n_rings)]
         for k in range(n_rings):
             if ok[k]:
@@ -283,11 +290,12 @@ class Core(ServiceCore):
                 radius_sigma_m=float(rsig[k]) if ok[k] and np.isfinite(rsig[k]) else 0.0,
                 fit_rms_m=float(rms[k]) if ok[k] else 0.0,
                 coverage_deg=float(cov[k]) if ok[k] else 0.0,
-                inliers=int(in_band[a:b].sum()) if ok[k] else 0,
-                points=RingTable.from_columns(  # in RING_COLUMNS order
-                    xyz_m=xyz[a:b], chainage_m=chain[a:b], orientation_deg=orient[a:b],
-                    deviation_mm=deviation[a:b], label=label[a:b], light=ring.light.astype(np.float32, copy=False),
-                    point_index=ring.point_index.astype(np.uint16, copy=False))))
+                inliers=int(inliers[k]) if ok[k] else 0,
+                # the bytes RingTable.from_columns packs, in RING_COLUMNS order, without its checks
+                points=RingTable.model_construct(layout=RING_LAYOUT, rows=int(b - a), data=b"".join((
+                    xyz[a:b].tobytes(), chain[a:b].tobytes(), orient[a:b].tobytes(), deviation[a:b].tobytes(),
+                    label[a:b].tobytes(), ring.light.astype(np.float32, copy=False).tobytes(),
+                    ring.point_index.astype(np.uint16, copy=False).tobytes())))))
         return out
 
     def _joint_fit(self, batch: PointBatch, frame: PipeFrame, yz_own: np.ndarray, s_mid: float,

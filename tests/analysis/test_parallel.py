@@ -1,5 +1,5 @@
-"""`pipescan analyze --jobs N`: the classifier's blocks evaluated in worker processes give the
-byte-identical report for any N; a failing worker gives a clear error, not a hang."""
+"""`pipescan analyze --jobs N`: the classifier's blocks evaluated in worker threads give the
+byte-identical report for any N; a failing block evaluation is raised, not lost or hung."""
 from __future__ import annotations
 
 import json
@@ -11,7 +11,6 @@ from pipescan.analysis import parallel
 from pipescan.analysis.cloudio import CloudData
 from pipescan.analysis.offline import analyse_cloud
 from pipescan.analysis.summary import report_json
-from pipescan.errors import PipescanError
 from tests.analysis.synthetic import DefectSpec, PipeSpec, generate
 
 D_MM = 220.0
@@ -41,8 +40,9 @@ def analyse(cloud, jobs):
 
 def test_the_report_is_byte_identical_for_any_number_of_jobs(cloud, monkeypatch):
     sent = []
-    submit = parallel.BlockPool.submit
-    monkeypatch.setattr(parallel.BlockPool, "submit", lambda self, rings: sent.append(len(rings)) or submit(self, rings))
+    submit = parallel.BlockThreads.submit
+    monkeypatch.setattr(parallel.BlockThreads, "submit",
+                        lambda self, rings: sent.append(len(rings)) or submit(self, rings))
     one = analyse(cloud, 1)
     assert not sent
     assert len(json.loads(one)["defects"]) >= 12
@@ -52,18 +52,19 @@ def test_the_report_is_byte_identical_for_any_number_of_jobs(cloud, monkeypatch)
         assert len(sent) == 2  # the first two blocks went to workers, the last was evaluated here
 
 
-def test_a_worker_that_fails_gives_an_error(cloud, monkeypatch):
-    import os
+def test_a_block_that_fails_in_a_worker_is_raised(cloud, monkeypatch):
+    import threading
 
     from services.defect_classifier.core import Core
 
-    here, rules = os.getpid(), Core.analyse_block
+    here, rules = threading.get_ident(), Core.analyse_block
 
     def broken(self, rings, known=()):
-        if os.getpid() != here:
+        if threading.get_ident() != here:
             raise ValueError("broken rule")
         return rules(self, rings, known)
 
-    monkeypatch.setattr(Core, "analyse_block", broken)  # the forked workers inherit it
-    with pytest.raises(PipescanError, match="broken rule"):
+    monkeypatch.setattr(Core, "analyse_block", broken)
+    with pytest.raises(ValueError, match="broken rule"):
         analyse(cloud, 2)
+    assert not [t for t in threading.enumerate() if t.name.startswith("pipescan-analyze")]  # none left

@@ -127,3 +127,25 @@ def test_service_in_process_is_deterministic():
         pipe.feed_all(("cloud/points", b.model_copy(update={"seq": k})) for k, b in enumerate(bs))
         runs.append([m.model_dump_json() for m in pipe.outputs_of("analysis/rings")])
     assert len(runs[0]) == len(bs) and runs[0] == runs[1]
+
+
+def test_ring_tables_hold_what_from_columns_packs_also_with_invalid_points():
+    """The segmenter packs its ring tables itself (a chunk at a time); the bytes, the layout and the
+    counts must be those of RingTable.from_columns on the same columns, finite or not."""
+    from schemas import FLAG_INVALID, RING_COLUMNS, RingTable
+
+    spec = PipeSpec(diameter_mm=300.0, length_m=0.2, noise_mm=0.3, point_spacing_mm=2.0, coverage="upper")
+    bs = batches(generate(spec, 2))
+    t = bs[3].points
+    cols = {name: np.array(t[name]) for name in ("xyz_m", "stamp_ns", "point_index", "light", "flags", "motion_m")}
+    cols["xyz_m"][::7] = np.nan
+    cols["flags"][::7] |= FLAG_INVALID
+    bs[3] = bs[3].model_copy(update={"points": PointTable.from_columns(**cols)})
+    core = Core(SegmenterSettings(nominal_diameter_mm=300.0))
+    rings = core.segment_many(bs[:8]) + core.segment_many(bs[8:9])
+    assert np.isnan(rings[3].points["chainage_m"]).sum() == len(cols["xyz_m"][::7])
+    for r, b in zip(rings, bs):
+        again = RingTable.from_columns(**{name: r.points[name] for name in RING_COLUMNS})
+        assert again.layout == r.points.layout and again.rows == r.points.rows == b.points.rows
+        assert again.data == r.points.data
+        assert r.inliers == np.count_nonzero(r.points["label"] == LABEL_INLIER)
