@@ -306,11 +306,17 @@ def ring_harmonics(orientation_deg: np.ndarray, dev_mm: np.ndarray, weight: np.n
     s3 = s1 * c2 + c1 * s2
     c4 = c2 * c2 - s2 * s2
     s4 = 2.0 * s2 * c2
-    w = weight.astype(np.float64)
-    wd = np.where(w > 0, dev_mm, 0.0) * w
-    rows = (w, w * c1, w * s1, w * c2, w * s2, w * c3, w * s3, w * c4, w * s4,
-            wd, wd * c1, wd * s1, wd * c2, wd * s2)
-    t = np.add.reduceat(np.stack(rows), starts, axis=1)
+    # the fourteen weighted products, written straight into the rows of one array (no stack)
+    rows = np.empty((14, len(weight)))
+    w = rows[0]
+    w[...] = weight
+    wd = rows[9]
+    np.multiply(np.where(w > 0, dev_mm, 0.0), w, out=wd)
+    for k, h in enumerate((c1, s1, c2, s2, c3, s3, c4, s4), start=1):
+        np.multiply(w, h, out=rows[k])
+    for k, h in enumerate((c1, s1, c2, s2), start=10):
+        np.multiply(wd, h, out=rows[k])
+    t = np.add.reduceat(rows, starts, axis=1)
     W, C1, S1, C2, S2, C3, S3, C4, S4 = t[:9]
     a = np.empty((len(starts), 5, 5))
     entries = {

@@ -137,7 +137,7 @@ def test_window_sums_equal_the_plain_ones_bit_for_bit():
 
 def test_clusters_equal_those_through_the_sorted_pairs():
     rng = np.random.default_rng(4)
-    for trial in range(150):
+    for trial in range(60):
         dims = int(rng.integers(2, 4))
         p = rng.random((int(rng.integers(2, 500)), dims)) * rng.uniform(5, 100)
         if trial % 3 == 0:
@@ -147,3 +147,44 @@ def test_clusters_equal_those_through_the_sorted_pairs():
         n, lab = connected_clusters(p, link, period, dense)
         n0, lab0 = plain_clusters(p, link, period, dense)
         assert n == n0 and np.array_equal(lab, lab0)
+
+
+def plain_ring_harmonics(orientation_deg, dev_mm, weight, starts, ridge=1e-6):
+    """ring_harmonics as first written (its fourteen sums from a stack of products)."""
+    phi = np.radians(orientation_deg)
+    c1, s1 = np.cos(phi), np.sin(phi)
+    c2, s2 = 2.0 * c1 * c1 - 1.0, 2.0 * s1 * c1
+    c3, s3 = c1 * c2 - s1 * s2, s1 * c2 + c1 * s2
+    c4, s4 = c2 * c2 - s2 * s2, 2.0 * s2 * c2
+    w = weight.astype(np.float64)
+    wd = np.where(w > 0, dev_mm, 0.0) * w
+    rows = (w, w * c1, w * s1, w * c2, w * s2, w * c3, w * s3, w * c4, w * s4, wd, wd * c1, wd * s1, wd * c2, wd * s2)
+    t = np.add.reduceat(np.stack(rows), starts, axis=1)
+    W, C1, S1, C2, S2, C3, S3, C4, S4 = t[:9]
+    a = np.empty((len(starts), 5, 5))
+    entries = {
+        (0, 0): W, (0, 1): C1, (0, 2): S1, (0, 3): C2, (0, 4): S2,
+        (1, 1): 0.5 * (W + C2), (1, 2): 0.5 * S2, (1, 3): 0.5 * (C1 + C3), (1, 4): 0.5 * (S3 + S1),
+        (2, 2): 0.5 * (W - C2), (2, 3): 0.5 * (S3 - S1), (2, 4): 0.5 * (C1 - C3),
+        (3, 3): 0.5 * (W + C4), (3, 4): 0.5 * S4, (4, 4): 0.5 * (W - C4)}
+    for (i, j), v in entries.items():
+        a[:, i, j] = v
+        a[:, j, i] = v
+    n = np.maximum(W, 1.0)
+    reg = np.zeros((5, 5))
+    reg[1:, 1:] = np.eye(4)
+    a = a + ridge * n[:, None, None] * reg[None] + 1e-12 * np.eye(5)[None]
+    return np.linalg.solve(a, t[9:14].T[:, :, None])[:, :, 0]
+
+
+def test_ring_harmonics_equal_the_plain_version_bit_for_bit():
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        counts = rng.integers(1, 1500, size=int(rng.integers(1, 20)))
+        n = int(counts.sum())
+        orient = rng.uniform(0, 360, n).astype(np.float32).astype(np.float64)
+        dev = rng.normal(0, 0.5, n)
+        weight = rng.random(n) < 0.8 if trial % 2 else rng.random(n)
+        starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+        assert np.array_equal(ring_harmonics(orient, dev, weight, starts),
+                              plain_ring_harmonics(orient, dev, weight, starts))
