@@ -480,8 +480,7 @@ class Core(ServiceCore):
         dev = np.concatenate([r.dev_mm for r in rings])
         label = np.concatenate([r.label for r in rings])
         light_ex = np.concatenate([r.light_excess for r in rings])
-        light_thr = np.array([r.light_threshold for r in rings])[ring_of]
-        xyz = np.concatenate([r.xyz for r in rings])
+        light_thr = np.repeat(np.array([r.light_threshold for r in rings]), counts)
         ring_ch = np.array([r.chainage_m for r in rings])
         ring_ok = np.array([r.ok for r in rings])
         sig = np.array([r.noise_mm if r.noise_mm > 0 else r.sigma_mm for r in rings])
@@ -533,7 +532,10 @@ class Core(ServiceCore):
         inward = valid & (label == LABEL_POSSIBLE_DEFECT) & ~claimed
         if inward.any():
             idx = np.flatnonzero(inward)
-            n_cl, lab = connected_clusters(xyz[idx], s.z_neighbour_mm * 1e-3)
+            # the coordinates of these points only, ring by ring (not the block's, to index them)
+            cut = np.searchsorted(idx, self._row_starts)
+            xyz_in = np.concatenate([r.xyz[idx[cut[k]:cut[k + 1]] - starts[k]] for k, r in enumerate(rings)])
+            n_cl, lab = connected_clusters(xyz_in, s.z_neighbour_mm * 1e-3)
             sizes = np.bincount(lab, minlength=n_cl)
             for c in np.flatnonzero(sizes >= min(s.rescan_min_inward_points, s.deformation_min_points)):
                 members = idx[lab == c]
@@ -676,7 +678,7 @@ class Core(ServiceCore):
         eligible &= ~arc_ends
         if s.corrosion_rule in ("statistical", "both"):
             corr += self._corrosion_statistical(rings, ring_of, starts, ch, orient, dev, eligible, sigma, pitch,
-                                                exclusion)
+                                                exclusion, wres)
         if s.corrosion_rule in ("eq12", "both"):
             corr += self._corrosion_eq12(ring_of, ch, orient, dev, arc, ch_mm, eligible)
         # a crack inside a broad patch of loss is part of the corrosion; a small "patch" around a
@@ -915,12 +917,14 @@ class Core(ServiceCore):
 
     def _corrosion_statistical(self, rings: list[RingRecord], ring_of: np.ndarray, starts: np.ndarray,
                                ch: np.ndarray, orient: np.ndarray, dev: np.ndarray, eligible: np.ndarray,
-                               sigma: float, pitch: float, exclusion: np.ndarray | None = None) -> list[Finding]:
+                               sigma: float, pitch: float, exclusion: np.ndarray | None = None,
+                               res0: np.ndarray | None = None) -> list[Finding]:
         s = self.settings
         n_rows, n_cols = len(rings), self.n_cols
         cols = (np.floor(orient * (n_cols / 360.0)).astype(np.int64)) % n_cols
-        # residuals against each ring's low harmonics, fitted when the ring arrived
-        res = np.concatenate([r.res0 for r in rings])
+        # residuals against each ring's low harmonics, fitted when the ring arrived (the caller's
+        # concatenation when it has one; `res` is replaced below, never written into)
+        res = res0 if res0 is not None else np.concatenate([r.res0 for r in rings])
         windows = [(max(1, int(round(wm / pitch))) | 1, max(1, int(round(wm / s.corrosion_cell_mm))) | 1)
                    for wm in s.corrosion_windows_mm]
         cells = ring_of * n_cols + cols  # the grid cell of every point, for every grid below
