@@ -59,9 +59,9 @@ def test_the_three_formats_read_the_same_cloud(files, cloud):
 
 def test_analyze_twice_gives_byte_identical_reports_valid_against_the_schema(files, tmp_path):
     a, b = tmp_path / "a.json", tmp_path / "b.json"
-    for out in (a, b):
+    for out, jobs in ((a, 1), (b, 2)):  # the classifier's blocks in a worker thread or not: the same bytes
         r = pipescan("analyze", files["ply"], "--nominal-diameter-mm", 300, "--wall-mm", 8, "--smys-mpa", 359,
-                     "--maop-mpa", 7, "--out", out)
+                     "--maop-mpa", 7, "--out", out, "--jobs", jobs)
         assert r.returncode == 0, r.stderr
     assert a.read_bytes() == b.read_bytes()
     report = json.loads(a.read_text())
@@ -137,6 +137,8 @@ def test_bad_inputs_give_one_clear_message(files, cloud, tmp_path):
     garbage = tmp_path / "garbage.npy"
     garbage.write_bytes(os.urandom(4096))
     assert "unreadable NPY" in bad(garbage)
+
+    assert "--jobs must be at least 1" in bad(files["npy"], "--jobs", "0")
 
 
 def test_report_from_an_analyze_result_and_its_cloud(files, tmp_path):
