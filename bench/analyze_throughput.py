@@ -97,6 +97,16 @@ class TreeMemory(threading.Thread):
             self.stop.wait(self.period_s)
 
 
+def ply_points(path: Path) -> int:
+    with open(path, "rb") as fh:
+        for line in fh:
+            if line.startswith(b"element vertex"):
+                return int(line.split()[2])
+            if line.startswith(b"end_header"):
+                break
+    raise SystemExit(f"{path}: no vertex count in its header")
+
+
 def run(ply: Path, out: Path, jobs: int) -> tuple[float, float, float, float]:
     """(wall s, peak RSS MiB, CPU s, peak PSS of the process tree MiB)"""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -196,7 +206,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="runs per size (the best is shown)")
     ap.add_argument("--jobs", default="1,2", help="values of analyze --jobs to run, comma-separated")
     ap.add_argument("--phases", action="store_true", help="CPU time by stage on the largest cloud")
-    ap.add_argument("--keep", help="directory to keep the clouds and reports in")
+    ap.add_argument("--keep", help="directory to keep the clouds and reports in (its clouds are reused)")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     job_values = [int(j) for j in args.jobs.split(",")]
@@ -208,11 +218,14 @@ def main() -> None:
     rows = []
     digests: dict[int, set[str]] = {}
     for n in sizes:
-        cloud = make_cloud(n)
-        n_points = len(cloud)
-        ply = work / f"pipe_{n_points}.ply"
-        write_ply(ply, cloud)
-        del cloud
+        ply = work / f"cloud_{n}.ply"
+        if ply.exists():  # kept from an earlier run (the cloud is a function of its size)
+            n_points = ply_points(ply)
+        else:
+            cloud = make_cloud(n)
+            n_points = len(cloud)
+            write_ply(ply, cloud)
+            del cloud
         for jobs in job_values:
             load = os.getloadavg()[0]
             out = work / f"report_{n_points}_j{jobs}.json"
@@ -245,7 +258,7 @@ def main() -> None:
         n = rows[-1][0]
         print(f"\nCPU time by stage, {n:,} points (one in-process run, --jobs 1)")
         env = dict(os.environ, PYTHONPATH=str(ROOT))
-        subprocess.run([sys.executable, __file__, "--phase-run", "analyze", str(work / f"pipe_{n}.ply"),
+        subprocess.run([sys.executable, __file__, "--phase-run", "analyze", str(work / f"cloud_{sizes[-1]}.ply"),
                         "--nominal-diameter-mm", "609.6", "--out", str(work / f"report_{n}_phases.json"), "--quiet",
                         "--jobs", "1"],
                        cwd=ROOT, env=env, check=True)
