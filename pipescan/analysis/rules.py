@@ -80,7 +80,18 @@ def union_find(n: int, pairs: np.ndarray) -> tuple[int, np.ndarray]:
 def neighbour_pairs(coords: np.ndarray, link: float, period: np.ndarray | None = None) -> np.ndarray:
     """All pairs of points closer than `link` (Euclidean), by hashing the points into cells of
     size `link` and comparing each cell with its neighbours. `period[d]` > 0 makes dimension d
-    periodic (the circumference). Returns (m, 2) index pairs i < j."""
+    periodic (the circumference). Returns (m, 2) index pairs i < j, sorted, each once."""
+    n = len(coords)
+    pairs = _close_pairs(coords, link, period)
+    if not len(pairs):
+        return pairs
+    # a periodic dimension of fewer than three cells can reach the same cell pair twice
+    flat = np.unique(pairs[:, 0] * n + pairs[:, 1])
+    return np.stack(np.divmod(flat, n), axis=1)
+
+
+def _close_pairs(coords: np.ndarray, link: float, period: np.ndarray | None = None) -> np.ndarray:
+    """`neighbour_pairs` unsorted, a pair possibly twice (enough for connected components)."""
     n, dims = coords.shape
     if n < 2:
         return np.zeros((0, 2), dtype=np.int64)
@@ -95,7 +106,10 @@ def neighbour_pairs(coords: np.ndarray, link: float, period: np.ndarray | None =
     key = ((cells - lo) * mult).sum(axis=1)
     order = np.argsort(key, kind="stable")
     skey = key[order]
-    uniq, first, cnt = np.unique(skey, return_index=True, return_counts=True)
+    # the distinct keys of the sorted keys, their first positions and counts (np.unique's answer)
+    first = np.flatnonzero(np.concatenate(([True], skey[1:] != skey[:-1])))
+    uniq = skey[first]
+    cnt = np.diff(np.concatenate((first, [n])))
     out = []
     offsets = np.stack(np.meshgrid(*[[-1, 0, 1]] * dims, indexing="ij"), axis=-1).reshape(-1, dims)
     for off in offsets:
@@ -131,10 +145,7 @@ def neighbour_pairs(coords: np.ndarray, link: float, period: np.ndarray | None =
         out.append(np.stack((np.minimum(ia[close], ib[close]), np.maximum(ia[close], ib[close])), axis=1))
     if not out:
         return np.zeros((0, 2), dtype=np.int64)
-    pairs = np.concatenate(out)
-    # a periodic dimension of fewer than three cells can reach the same cell pair twice
-    flat = np.unique(pairs[:, 0] * n + pairs[:, 1])
-    return np.stack(np.divmod(flat, n), axis=1)
+    return np.concatenate(out)
 
 
 def connected_clusters(coords: np.ndarray, link: float, period: np.ndarray | None = None,
@@ -174,7 +185,8 @@ def connected_clusters(coords: np.ndarray, link: float, period: np.ndarray | Non
     if period is not None and (period > 0).any():
         # a periodic dimension is joined in the pair test below; voxel ids stay as they are
         pass
-    pairs = neighbour_pairs(coords[rep], link, period)
+    # components do not depend on the order of the pairs nor on a pair seen twice: no sort
+    pairs = _close_pairs(coords[rep], link, period)
     vox_pairs = voxel[rep][pairs] if len(pairs) else np.zeros((0, 2), dtype=np.int64)
     vox_pairs = vox_pairs[vox_pairs[:, 0] != vox_pairs[:, 1]]
     count, vox_label = union_find(n_vox, vox_pairs)
@@ -216,18 +228,19 @@ def series_excursions(ch_mm: np.ndarray, values: np.ndarray, ok: np.ndarray, bas
     if e_rings >= w_rings:
         e_rings = w_rings - 1
     offsets = np.concatenate((np.arange(-w_rings, -e_rings), np.arange(e_rings + 1, w_rings + 1)))
-    import warnings
 
     def against_baseline(masked: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Excursions from the windowed median of the rings not masked."""
         vm = np.where(masked[:, None], np.nan, v)
         padded = np.concatenate((np.full((w_rings, v.shape[1]), np.nan), vm, np.full((w_rings, v.shape[1]), np.nan)))
         windows = padded[np.arange(len(v))[:, None] + w_rings + offsets[None, :]]      # (n, 2(W-E), d)
+        # a ring's components are missing together, so component 0 counts for all of them; the
+        # median of the windows with too few rings is not taken (no all-NaN warning to silence,
+        # whose global filters are not thread-safe: blocks are evaluated in threads)
         enough = np.isfinite(windows[:, :, 0]).sum(axis=1) >= 3
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            base = np.nanmedian(windows, axis=1)
-        base[~enough] = np.nan
+        base = np.full((len(v), v.shape[1]), np.nan)
+        if enough.any():
+            base[enough] = np.nanmedian(windows[enough], axis=1)
         exc = v - base
         return exc, np.sqrt((exc * exc).sum(axis=1)), np.isfinite(base).all(axis=1)
 
@@ -293,11 +306,17 @@ def ring_harmonics(orientation_deg: np.ndarray, dev_mm: np.ndarray, weight: np.n
     s3 = s1 * c2 + c1 * s2
     c4 = c2 * c2 - s2 * s2
     s4 = 2.0 * s2 * c2
-    w = weight.astype(np.float64)
-    wd = np.where(w > 0, dev_mm, 0.0) * w
-    rows = (w, w * c1, w * s1, w * c2, w * s2, w * c3, w * s3, w * c4, w * s4,
-            wd, wd * c1, wd * s1, wd * c2, wd * s2)
-    t = np.add.reduceat(np.stack(rows), starts, axis=1)
+    # the fourteen weighted products, written straight into the rows of one array (no stack)
+    rows = np.empty((14, len(weight)))
+    w = rows[0]
+    w[...] = weight
+    wd = rows[9]
+    np.multiply(np.where(w > 0, dev_mm, 0.0), w, out=wd)
+    for k, h in enumerate((c1, s1, c2, s2, c3, s3, c4, s4), start=1):
+        np.multiply(w, h, out=rows[k])
+    for k, h in enumerate((c1, s1, c2, s2), start=10):
+        np.multiply(wd, h, out=rows[k])
+    t = np.add.reduceat(rows, starts, axis=1)
     W, C1, S1, C2, S2, C3, S3, C4, S4 = t[:9]
     a = np.empty((len(starts), 5, 5))
     entries = {
@@ -339,8 +358,9 @@ class WallGrid:
 
     @classmethod
     def build(cls, rows: np.ndarray, cols: np.ndarray, res: np.ndarray, eligible: np.ndarray,
-              n_rows: int, n_cols: int) -> "WallGrid":
-        flat = rows[eligible] * n_cols + cols[eligible]
+              n_rows: int, n_cols: int, cells: np.ndarray | None = None) -> "WallGrid":
+        """`cells`: rows * n_cols + cols when the caller has it (builds several grids)."""
+        flat = cells[eligible] if cells is not None else rows[eligible] * n_cols + cols[eligible]
         s = np.bincount(flat, weights=res[eligible], minlength=n_rows * n_cols).reshape(n_rows, n_cols)
         n = np.bincount(flat, minlength=n_rows * n_cols).reshape(n_rows, n_cols).astype(np.float64)
         return cls(s, n, n_cols)
@@ -351,14 +371,22 @@ class WallGrid:
 
 
 def _box_sum(a: np.ndarray, k_rows: int, k_cols: int) -> np.ndarray:
+    """Running sums along the (wrapped) columns, then along the (zero-padded) rows, each as the
+    difference of two prefix sums; the prefix sums are taken in place in one padded buffer."""
     hr, hc = k_rows // 2, k_cols // 2
     n_rows, n_cols = a.shape
     if hc >= n_cols:
         hc = n_cols // 2
-    cols = np.concatenate((a[:, n_cols - hc:], a, a[:, :hc]), axis=1) if hc else a
-    c = np.cumsum(np.concatenate((np.zeros((n_rows, 1)), cols), axis=1), axis=1)
-    a = c[:, 2 * hc + 1:] - c[:, :n_cols]
-    r = np.cumsum(np.concatenate((np.zeros((hr + 1, n_cols)), a, np.zeros((hr, n_cols))), axis=0), axis=0)
+    c = np.empty((n_rows, n_cols + 2 * hc + 1))
+    c[:, 0] = 0.0
+    c[:, 1 + hc:1 + hc + n_cols] = a
+    if hc:
+        c[:, 1:1 + hc] = a[:, n_cols - hc:]
+        c[:, 1 + hc + n_cols:] = a[:, :hc]
+    np.cumsum(c, axis=1, out=c)
+    r = np.zeros((n_rows + 2 * hr + 1, n_cols))
+    np.subtract(c[:, 2 * hc + 1:], c[:, :n_cols], out=r[hr + 1:hr + 1 + n_rows])
+    np.cumsum(r, axis=0, out=r)
     return r[2 * hr + 1:] - r[:n_rows]
 
 

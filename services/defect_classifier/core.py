@@ -32,7 +32,7 @@ candidate that was not found again is retracted.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterable
+from typing import Iterable, Protocol
 
 import numpy as np
 
@@ -74,6 +74,7 @@ class RingRecord:
     centre_m: np.ndarray = field(default_factory=lambda: np.zeros(3))    # fitted centre, CCS1
     noise_mm: float = 0.0       # noise about the ring's wall shape (sigma_mm holds its ovality too)
     axis_dir: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0]))
+    fitted: bool = False        # res0, coef0 and noise_mm are those of the fitted background
 
 
 @dataclass
@@ -109,6 +110,65 @@ class ZoneRecord:
     defect_ids: set[str]
 
 
+@dataclass
+class BlockResult:
+    """The rules on one block, evaluated without knowing what earlier blocks found.
+
+    The rules read the classifier's state in one place only: a single-ring event at the edge of a
+    shifted section found earlier (`known_sections`) is that section's edge ring, not a weld.
+    `probes` lists (chainage_m, margin_m) of the single-ring events that such a section would
+    have claimed; when none of the sections known at merge time covers a probe, the result is
+    the one a sequential evaluation gives."""
+
+    findings: list[Finding]
+    undecided: list[Finding]
+    probes: list[tuple[float, float]] = field(default_factory=list)
+    coefficients: dict[int, np.ndarray] = field(default_factory=dict)  # the rings' fitted backgrounds
+
+
+def evaluate_block(core: "Core", rings: list["RingRecord"]) -> BlockResult:
+    """What a block runner does with a block: fit the backgrounds of its rings that have none yet,
+    then apply the rules, not knowing what earlier blocks found."""
+    coefficients = core.fit_backgrounds(rings)
+    res = core.analyse_block(rings, ())
+    res.coefficients = coefficients
+    return res
+
+
+class BlockJob(Protocol):
+    def ready(self) -> bool: ...
+
+    def result(self) -> BlockResult: ...
+
+
+class BlockRunner(Protocol):
+    """Evaluates blocks elsewhere (the offline analysis's worker processes)."""
+
+    def submit(self, rings: list["RingRecord"]) -> BlockJob: ...
+
+
+class _DoneJob:
+    def __init__(self, result: BlockResult) -> None:
+        self._result = result
+
+    def ready(self) -> bool:
+        return True
+
+    def result(self) -> BlockResult:
+        return self._result
+
+
+@dataclass
+class _PendingBlock:
+    st: "PassState"
+    rings: list["RingRecord"]
+    job: BlockJob
+    acc_lo: float
+    acc_hi: float
+    stamp: int
+    ring_id: int
+
+
 def _median(x: np.ndarray) -> float:
     k = len(x) // 2
     part = np.partition(x, k)
@@ -136,13 +196,34 @@ class Core(ServiceCore):
         self._light_mads: dict[str, list[float]] = {}
         self.rings_seen = 0
         self.last_coefficients: dict[int, np.ndarray] = {}
+        # None: every block is evaluated here, when it is due (the live service). Otherwise the
+        # blocks go to the runner and their findings are published in block order as they come
+        # back (`pipescan analyze --jobs`), which gives the same defects, revisions and ids
+        self.block_runner: BlockRunner | None = None
+        self._pending: list[_PendingBlock] = []
+        self.blocks_reevaluated = 0
+        # with a runner the rings' backgrounds are fitted with their blocks (elsewhere); those of
+        # rings that no block took are fitted here at the pass end. Their coefficients by ring id:
+        self.ring_coefficients: dict[int, np.ndarray] = {}
+        self._unfitted: dict[int, RingRecord] = {}
 
     # -- input -----------------------------------------------------------------------------------
     def _records(self, messages: list[RingSegmentation]) -> list[RingRecord]:
         """Ring records of consecutive rings; the low-harmonic background of every ring is fitted
-        in one vectorised call."""
+        in one vectorised call (with a block runner: later, with the block)."""
+        recs = self._plain_records(messages)
+        if self.block_runner is None:
+            self.last_coefficients = self.fit_backgrounds(recs)
+        else:
+            self.last_coefficients = {}
+            self._unfitted.update((id(r), r) for r in recs if r.ok and len(r.dev_mm))
+        return recs
+
+    def _plain_records(self, messages: list[RingSegmentation]) -> list[RingRecord]:
+        """Ring records without their background (the running light baseline is sequential)."""
         s = self.settings
         recs = []
+        frames: dict[tuple[float, float, float], PipeFrame] = {}
         for m in messages:
             # the table's layout and size are validated with the message: columns agree in length
             pts = m.points
@@ -171,7 +252,9 @@ class Core(ServiceCore):
                 del mads[:-s.light_baseline_rings]
             ok = m.radius_m > 0 and m.inliers > 0
             axis = np.asarray(m.axis_dir)
-            frame = PipeFrame.about(axis)
+            frame = frames.get(m.axis_dir)
+            if frame is None:  # the segmenter gives a run of rings one axis
+                frame = frames[m.axis_dir] = PipeFrame.about(axis)
             d = np.asarray(m.centre_m) - np.asarray(m.axis_point_m)
             d = d - (d @ frame.axis) * frame.axis
             offset = np.array([d @ frame.y, d @ frame.z]) * 1e3
@@ -184,7 +267,14 @@ class Core(ServiceCore):
                 dev_mm=dev, label=arrays["label"], light_excess=light - base,
                 light_threshold=max(s.light_limit, s.light_sigmas * noise), xyz=xyz, res0=dev,
                 centre_m=np.asarray(m.centre_m, dtype=np.float64), axis_dir=axis))
-        fit = [r for r in recs if r.ok and len(r.dev_mm)]
+        return recs
+
+    def fit_backgrounds(self, recs: list[RingRecord]) -> dict[int, np.ndarray]:
+        """Fit the low-harmonic background of each ring with a fit that has none yet (res0, coef0,
+        noise_mm); returns the coefficients by ring id. Every step is per ring (sums by ring, one
+        5x5 solve a ring), so a ring gets the same background whichever rings it is fitted with."""
+        s = self.settings
+        fit = [r for r in recs if r.ok and len(r.dev_mm) and not r.fitted]
         if fit:
             counts = np.array([len(r.dev_mm) for r in fit])
             orient = np.concatenate([r.orient_deg for r in fit])
@@ -228,11 +318,10 @@ class Core(ServiceCore):
                 r.res0 = part
                 r.coef0 = c
                 r.noise_mm = float(min(nz, r.sigma_mm)) if nz > 0 else r.sigma_mm
+                r.fitted = True
             # the rings' low harmonics, for a caller that also wants ovality (pipescan analyze)
-            self.last_coefficients = {r.ring_id: c for r, c in zip(fit, coef)}
-        else:
-            self.last_coefficients = {}
-        return recs
+            return {r.ring_id: c for r, c in zip(fit, coef)}
+        return {}
 
     def on_message(self, stream: str, message: Message) -> Iterable[Emit]:
         if not isinstance(message, RingSegmentation):
@@ -255,12 +344,15 @@ class Core(ServiceCore):
                 self._advance(st, rec.chainage_m, message.stamp_ns, out, zones, final=False)
             if message.pass_end:
                 self._advance(st, rec.chainage_m, message.stamp_ns, out, zones, final=True)
+                self._collect(out, wait=True)
                 if st.kind == "rescan":
                     self._retract_unconfirmed(st, message.stamp_ns, out)
                 del self.passes[message.pass_index]
             out.append(("analysis/rescan", RescanRequests(stamp_ns=message.stamp_ns, ring_id=message.ring_id,
                                                           pass_index=message.pass_index,
                                                           pass_end=message.pass_end, zones=zones)))
+            if self._pending:
+                self._collect(out, wait=False)
         return out
 
     def on_finish(self) -> Iterable[Emit]:
@@ -269,6 +361,7 @@ class Core(ServiceCore):
             if st.rings:
                 zones: list[RescanZone] = []
                 self._advance(st, st.rings[-1].chainage_m, st.rings[-1].stamp_ns, out, zones, final=True)
+        self._collect(out, wait=True)
         self.passes.clear()
         return out
 
@@ -300,7 +393,7 @@ class Core(ServiceCore):
             last = final and sign * (far - (st.ch_max if sign > 0 else st.ch_min)) >= 0
             acc_lo = -np.inf if (st.accepted_from is None and sign > 0) or (last and sign < 0) else lo
             acc_hi = np.inf if (st.accepted_from is None and sign < 0) or (last and sign > 0) else hi
-            self._evaluate_block(st, lo - s.context_m, hi + s.context_m, acc_lo, acc_hi, stamp, out, zones)
+            self._evaluate_block(st, lo - s.context_m, hi + s.context_m, acc_lo, acc_hi, stamp, out, zones, last)
             st.accepted_from = edge
             st.next_edge = far
             # rings behind the evaluated block's context are no longer needed
@@ -310,11 +403,45 @@ class Core(ServiceCore):
                 break
 
     def _evaluate_block(self, st: PassState, lo: float, hi: float, acc_lo: float, acc_hi: float, stamp: int,
-                        out: list[Emit], zones: list[RescanZone]) -> None:
+                        out: list[Emit], zones: list[RescanZone], last: bool = False) -> None:
         rings = [r for r in st.rings if lo <= r.chainage_m <= hi]
         if len(rings) < 3:
             return
-        findings, undecided = self.analyse(rings)
+        if self.block_runner is None:
+            findings, undecided = self.analyse(rings)
+            self._accept(st, findings, undecided, acc_lo, acc_hi, stamp, out, zones)
+            return
+        for r in rings:
+            self._unfitted.pop(id(r), None)
+        # the last block of a pass: nothing else is left to do here, evaluate it here meanwhile
+        job = _DoneJob(evaluate_block(self, rings)) if last else self.block_runner.submit(rings)
+        self._pending.append(_PendingBlock(st, rings, job, acc_lo, acc_hi, stamp, st.rings[-1].ring_id))
+
+    def _collect(self, out: list[Emit], wait: bool) -> None:
+        """Publish the findings of the blocks sent to the runner, in block order: those that are
+        back (all of them when `wait`). A block is evaluated again here, knowing what the earlier
+        blocks found, in the rare case that this knowledge could change its result."""
+        while self._pending and (wait or self._pending[0].job.ready()):
+            p = self._pending.pop(0)
+            res = p.job.result()
+            self.ring_coefficients.update(res.coefficients)
+            known = self._known_sections()
+            if any(g.ch_lo_m - m <= ch <= g.ch_hi_m + m for ch, m in res.probes for g in known):
+                self.blocks_reevaluated += 1
+                self.fit_backgrounds(p.rings)  # the same backgrounds as the runner's
+                res = self.analyse_block(p.rings, known)
+            zones: list[RescanZone] = []
+            self._accept(p.st, res.findings, res.undecided, p.acc_lo, p.acc_hi, p.stamp, out, zones)
+            if zones:
+                out.append(("analysis/rescan", RescanRequests(stamp_ns=p.stamp, ring_id=p.ring_id,
+                                                              pass_index=p.st.pass_index, pass_end=False,
+                                                              zones=zones)))
+        if wait and self._unfitted:  # rings no block took (a run too short for one)
+            self.ring_coefficients.update(self.fit_backgrounds(list(self._unfitted.values())))
+            self._unfitted.clear()
+
+    def _accept(self, st: PassState, findings: list[Finding], undecided: list[Finding], acc_lo: float,
+                acc_hi: float, stamp: int, out: list[Emit], zones: list[RescanZone]) -> None:
         for f in findings:
             if acc_lo <= f.chainage_m < acc_hi:
                 self._publish(st, f, stamp, out, zones)
@@ -323,16 +450,27 @@ class Core(ServiceCore):
                 self._zone(st, f, f.detected_by, set(), zones)
 
     # -- the rules on one block -----------------------------------------------------------------------
+    def _known_sections(self) -> list[Finding]:
+        """Shifted sections (manufacturing defects of several rings) found so far."""
+        return [t.finding for t in self.tracked if t.status != "retracted"
+                and t.finding.type == "manufacturing_defect" and t.finding.extra.get("rings", 1) >= 2]
+
     def analyse(self, rings: list[RingRecord]) -> tuple[list[Finding], list[Finding]]:
         """Findings and undecidable zones of a run of rings of one pass."""
+        res = self.analyse_block(rings, self._known_sections())
+        return res.findings, res.undecided
+
+    def analyse_block(self, rings: list[RingRecord], known_sections: list[Finding] | tuple = ()) -> BlockResult:
+        """`analyse` given the sections found before (reads no other state of the classifier)."""
         s = self.settings
+        probes: list[tuple[float, float]] = []
         rings = sorted(rings, key=lambda r: r.chainage_m)
         counts = np.array([len(r.dev_mm) for r in rings])
         nonempty = counts > 0
         rings = [r for r, ne in zip(rings, nonempty) if ne]
         counts = counts[nonempty]
         if len(rings) < 3:
-            return [], []
+            return BlockResult([], [])
         starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
         ring_of = np.repeat(np.arange(len(rings)), counts)
         self._row_starts = np.concatenate((starts, [int(counts.sum())]))
@@ -342,8 +480,7 @@ class Core(ServiceCore):
         dev = np.concatenate([r.dev_mm for r in rings])
         label = np.concatenate([r.label for r in rings])
         light_ex = np.concatenate([r.light_excess for r in rings])
-        light_thr = np.array([r.light_threshold for r in rings])[ring_of]
-        xyz = np.concatenate([r.xyz for r in rings])
+        light_thr = np.repeat(np.array([r.light_threshold for r in rings]), counts)
         ring_ch = np.array([r.chainage_m for r in rings])
         ring_ok = np.array([r.ok for r in rings])
         sig = np.array([r.noise_mm if r.noise_mm > 0 else r.sigma_mm for r in rings])
@@ -382,10 +519,10 @@ class Core(ServiceCore):
                 claimed[members] = True
                 # outward points around the hole are claimed too (their returns are from beyond)
                 c_arc = np.radians(circular_mean_deg(orient[members])) * self.r_nom_mm
-                d_arc = np.abs((arc - c_arc + self.circ_mm / 2) % self.circ_mm - self.circ_mm / 2)
                 reach = s.z_neighbour_mm + 0.5 * max(float(np.ptp(ch_mm[members])), f.width_mm)
-                outward_near = np.flatnonzero(valid & (dev > 0) & (np.abs(ch_mm - ch_mm[members].mean()) <= reach)
-                                              & (d_arc <= reach))
+                outward_near = np.flatnonzero(valid & (dev > 0) & (np.abs(ch_mm - ch_mm[members].mean()) <= reach))
+                d_arc = np.abs((arc[outward_near] - c_arc + self.circ_mm / 2) % self.circ_mm - self.circ_mm / 2)
+                outward_near = outward_near[d_arc <= reach]
                 if len(outward_near):
                     near = self._near(ch_mm[outward_near], arc[outward_near], ch_mm[members], arc[members],
                                       s.z_neighbour_mm / 2)
@@ -395,7 +532,10 @@ class Core(ServiceCore):
         inward = valid & (label == LABEL_POSSIBLE_DEFECT) & ~claimed
         if inward.any():
             idx = np.flatnonzero(inward)
-            n_cl, lab = connected_clusters(xyz[idx], s.z_neighbour_mm * 1e-3)
+            # the coordinates of these points only, ring by ring (not the block's, to index them)
+            cut = np.searchsorted(idx, self._row_starts)
+            xyz_in = np.concatenate([r.xyz[idx[cut[k]:cut[k + 1]] - starts[k]] for k, r in enumerate(rings)])
+            n_cl, lab = connected_clusters(xyz_in, s.z_neighbour_mm * 1e-3)
             sizes = np.bincount(lab, minlength=n_cl)
             for c in np.flatnonzero(sizes >= min(s.rescan_min_inward_points, s.deformation_min_points)):
                 members = idx[lab == c]
@@ -432,7 +572,7 @@ class Core(ServiceCore):
 
 
         # -- weld failure and manufacturing defect: the ring series (eq. 13) ---------------------------
-        ring_wide = self._ring_series(rings, ring_ch, ring_ok, pitch, counts)
+        ring_wide = self._ring_series(rings, ring_ch, ring_ok, pitch, counts, known_sections, probes)
         local = [f for f in findings if f.type in ("deformation", "perforation")]
         margin = 1.5 * pitch * 1e-3
 
@@ -538,7 +678,7 @@ class Core(ServiceCore):
         eligible &= ~arc_ends
         if s.corrosion_rule in ("statistical", "both"):
             corr += self._corrosion_statistical(rings, ring_of, starts, ch, orient, dev, eligible, sigma, pitch,
-                                                exclusion)
+                                                exclusion, wres)
         if s.corrosion_rule in ("eq12", "both"):
             corr += self._corrosion_eq12(ring_of, ch, orient, dev, arc, ch_mm, eligible)
         # a crack inside a broad patch of loss is part of the corrosion; a small "patch" around a
@@ -552,7 +692,7 @@ class Core(ServiceCore):
             findings.append(f)
         undecided += [f for f in corr if f.extra.get("undecided")]
         findings += [f for f, _ in deep_loss] + [f for f in corr if not f.extra.get("undecided")]
-        return findings, undecided
+        return BlockResult(findings, undecided, probes)
 
     # -- rule helpers ----------------------------------------------------------------------------------
     def _plane(self, ch_mm: np.ndarray, arc_mm: np.ndarray) -> np.ndarray:
@@ -660,7 +800,8 @@ class Core(ServiceCore):
                        or_lo_deg=o_lo, or_hi_deg=o_hi)
 
     def _ring_series(self, rings: list[RingRecord], ring_ch: np.ndarray, ring_ok: np.ndarray, pitch: float,
-                     counts: np.ndarray) -> list[Finding]:
+                     counts: np.ndarray, known_sections: list[Finding] | tuple,
+                     probes: list[tuple[float, float]]) -> list[Finding]:
         s = self.settings
         out: list[Finding] = []
         ch_mm = ring_ch * 1e3
@@ -703,10 +844,11 @@ class Core(ServiceCore):
                                ch_hi_m=float(ring_ch[rows].max()), ring_wide=True,
                                extra={"shift_mm": [float(shift[0]), float(shift[1])], "rings": int(len(rows)),
                                       "sigmas": ex.peak_sigmas, "row0": int(rows[0])}))
-        return self._one_ring_events(rings, out, good, cov, pitch, frame, offsets, radius)
+        return self._one_ring_events(rings, out, good, cov, pitch, frame, offsets, radius, known_sections, probes)
 
     def _one_ring_events(self, rings: list[RingRecord], found: list[Finding], good: np.ndarray, cov: np.ndarray,
-                         pitch: float, frame: PipeFrame, offsets: np.ndarray, radius: np.ndarray) -> list[Finding]:
+                         pitch: float, frame: PipeFrame, offsets: np.ndarray, radius: np.ndarray,
+                         known_sections: list[Finding] | tuple, probes: list[tuple[float, float]]) -> list[Finding]:
         """Ring-wide excursions of a single ring that covers only part of the circumference.
 
         On a partial arc a ring's radius and the centre's component along the arc's bisector are
@@ -724,9 +866,6 @@ class Core(ServiceCore):
         if not single:
             return found
         sections = [f for f in found if f.type == "manufacturing_defect" and f.extra.get("rings", 1) >= 2]
-        # a section found earlier (another block, the other pass) has edge rings here too
-        sections += [t.finding for t in self.tracked if t.status != "retracted"
-                     and t.finding.type == "manufacturing_defect" and t.finding.extra.get("rings", 1) >= 2]
         out = [f for f in found if f not in single]
         ring_ch = np.array([r.chainage_m for r in rings])
         by_row: dict[int, list[Finding]] = {}
@@ -736,6 +875,10 @@ class Core(ServiceCore):
             ch_k = float(ring_ch[row])
             if any(g.ch_lo_m - margin <= ch_k <= g.ch_hi_m + margin for g in sections):
                 continue  # the edge ring of a shifted section
+            # a section found earlier (another block, the other pass) has edge rings here too
+            if any(g.ch_lo_m - margin <= ch_k <= g.ch_hi_m + margin for g in known_sections):
+                continue
+            probes.append((ch_k, margin))
             # baseline circle: the good rings within the series baseline, not the ring's neighbours
             near = good & (np.abs(ring_ch - ch_k) * 1e3 <= s.ring_baseline_mm) & (np.abs(ring_ch - ch_k) > 1.5 * margin)
             if near.sum() < 3:
@@ -774,15 +917,19 @@ class Core(ServiceCore):
 
     def _corrosion_statistical(self, rings: list[RingRecord], ring_of: np.ndarray, starts: np.ndarray,
                                ch: np.ndarray, orient: np.ndarray, dev: np.ndarray, eligible: np.ndarray,
-                               sigma: float, pitch: float, exclusion: np.ndarray | None = None) -> list[Finding]:
+                               sigma: float, pitch: float, exclusion: np.ndarray | None = None,
+                               res0: np.ndarray | None = None) -> list[Finding]:
         s = self.settings
         n_rows, n_cols = len(rings), self.n_cols
         cols = (np.floor(orient * (n_cols / 360.0)).astype(np.int64)) % n_cols
-        # residuals against each ring's low harmonics, fitted when the ring arrived
-        res = np.concatenate([r.res0 for r in rings])
+        # residuals against each ring's low harmonics, fitted when the ring arrived (the caller's
+        # concatenation when it has one; `res` is replaced below, never written into)
+        res = res0 if res0 is not None else np.concatenate([r.res0 for r in rings])
         windows = [(max(1, int(round(wm / pitch))) | 1, max(1, int(round(wm / s.corrosion_cell_mm))) | 1)
                    for wm in s.corrosion_windows_mm]
-        mask, _ = self._corrosion_mask(WallGrid.build(ring_of, cols, res, eligible, n_rows, n_cols), windows, sigma)
+        cells = ring_of * n_cols + cols  # the grid cell of every point, for every grid below
+        mask, _, _ = self._corrosion_mask(WallGrid.build(ring_of, cols, res, eligible, n_rows, n_cols, cells),
+                                          windows, sigma)
         if not mask.any():
             return []
         # refit the touched rings' background without the candidate cells (dilated), so that a
@@ -813,8 +960,8 @@ class Core(ServiceCore):
         keep_rows = np.repeat(ok_rows, sub_counts)
         res = res.copy()
         res[sel[keep_rows]] = refit[keep_rows]
-        grid = WallGrid.build(ring_of, cols, res, eligible, n_rows, n_cols)
-        mask, zmax = self._corrosion_mask(grid, windows, sigma)
+        grid = WallGrid.build(ring_of, cols, res, eligible, n_rows, n_cols, cells)
+        mask, zmax, boxes = self._corrosion_mask(grid, windows, sigma)
         count, labels = label_wrapped(mask)
         if count == 0:
             return []
@@ -823,16 +970,15 @@ class Core(ServiceCore):
         # and the other way round; choosing and measuring on the same points would pick cells
         # whose noise happens to be positive and overstate the depth of shallow patches.
         half = (np.arange(len(res)) & 1).astype(bool)
-        grids = (WallGrid.build(ring_of, cols, res, eligible & ~half, n_rows, n_cols),
-                 WallGrid.build(ring_of, cols, res, eligible & half, n_rows, n_cols))
+        grids = (WallGrid.build(ring_of, cols, res, eligible & ~half, n_rows, n_cols, cells),
+                 WallGrid.build(ring_of, cols, res, eligible & half, n_rows, n_cols, cells))
         fields = []  # per scale: (mean of half 0, mean of half 1, count of all, window length, width)
-        for kr, kc in windows:
+        for (kr, kc), (_, n_all) in zip(windows, boxes):
             means = []
             for g in grids:
                 sw, nw = g.box(kr, kc)
                 with np.errstate(invalid="ignore", divide="ignore"):
                     means.append(np.where(nw > 0, sw / nw, 0.0))
-            _, n_all = grid.box(kr, kc)
             fields.append((means[0], means[1], n_all, kr * pitch, kc * s.corrosion_cell_mm))
         fine = 0.5 * (fields[0][0] + fields[0][1])
         row_ch = np.array([r.chainage_m for r in rings])
@@ -893,19 +1039,22 @@ class Core(ServiceCore):
         return out
 
     def _corrosion_mask(self, grid: WallGrid, windows: list[tuple[int, int]], sigma: float
-                        ) -> tuple[np.ndarray, np.ndarray]:
+                        ) -> tuple[np.ndarray, np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """(cells found, largest z of each cell, the window sums of each window)"""
         s = self.settings
         mask = np.zeros(grid.s.shape, dtype=bool)
         zmax = np.zeros(grid.s.shape)
+        boxes = []
         for kr, kc in windows:
             sw, nw = grid.box(kr, kc)
+            boxes.append((sw, nw))
             with np.errstate(invalid="ignore", divide="ignore"):
                 mean = np.where(nw > 0, sw / nw, 0.0)
                 z = np.where(nw > 0, sw / np.sqrt(np.maximum(nw, 1.0)) / max(sigma, 1e-3), 0.0)
             hit = (z >= s.corrosion_z) & (mean >= 0.5 * s.corrosion_report_min_mm) & (nw >= s.corrosion_min_window_points)
             mask |= hit
             zmax = np.maximum(zmax, z)
-        return mask, zmax
+        return mask, zmax, boxes
 
     def _corrosion_eq12(self, ring_of: np.ndarray, ch: np.ndarray, orient: np.ndarray, dev: np.ndarray,
                         arc: np.ndarray, ch_mm: np.ndarray, eligible: np.ndarray) -> list[Finding]:
