@@ -41,9 +41,9 @@ def child(path: str, cores: str, out: str, per_stage: bool = False) -> None:
 
         toy_cores.install()
     from replay.inprocess import replay_in_process
-    from replay.plan import ReplayPlan
+    from replay.plan import ReplayPlan, recorded_settings
 
-    plan = ReplayPlan.make()
+    plan = ReplayPlan.make(settings=recorded_settings(path))  # as `pipescan replay` does
     stages = StageClock() if per_stage else None
     if stages is not None:
         stages.install()
@@ -102,10 +102,14 @@ class StageClock:
         return [(name, self.calls[name], self.cpu[name]) for name in self.cpu]
 
 
+SYNTHETIC_VERSION = 2  # 2: the recording carries the procedure it follows (no alignment turn)
+
+
 def ensure_recording(cache: Path, seconds: float) -> Path:
     from replay.synthetic import SyntheticInspection, write_recording
 
-    path = cache / f"synthetic-{int(seconds)}s.mcap"
+    # the version in the name: a recording written by an older replay.synthetic is not reused
+    path = cache / f"synthetic-v{SYNTHETIC_VERSION}-{int(seconds)}s.mcap"
     if not path.exists():
         t = time.perf_counter()
         n = write_recording(path.with_suffix(".part"), SyntheticInspection(duration_s=seconds, dent_every_m=0.5))

@@ -24,6 +24,10 @@ CLOCK_HZ = 150e6      # the TVS board's timer used for pulse counts
 WHEEL_RADIUS_M = 0.05
 TICKS_PER_RAD = 1000 / (2 * math.pi)
 _RANK = {name: i for i, name in enumerate(STREAMS)}
+# The procedure these streams follow, recorded with them (a replay takes a recording's settings,
+# replay.plan.recorded_settings): the synthetic robot drives straight from the start and never
+# turns, so its controller must not wait for the alignment's half turns.
+SYNTHETIC_SETTINGS = {"inspection_controller": {"alignment_turn": False}}
 
 
 @dataclass(frozen=True)
@@ -162,7 +166,8 @@ def write_recording(path, inspection: SyntheticInspection, robot: str = "pig-01"
     from services.archiver.writer import RecordingInfo, RecordingWriter
 
     info = RecordingInfo(robot=robot, recorder="synthetic", scenario=f"synthetic {inspection!r}",
-                         pipe_nominal_diameter_mm=2000 * inspection.pipe_radius_m)
+                         pipe_nominal_diameter_mm=2000 * inspection.pipe_radius_m,
+                         run_config={"settings": SYNTHETIC_SETTINGS})
     n = 0
     with RecordingWriter(path, info, **writer_options) as writer:
         for stream, message in inspection.messages():

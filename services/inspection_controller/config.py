@@ -73,6 +73,9 @@ class InspectionControllerSettings(Settings):
         5.0, ge=0, description="standing still before and after each alignment half turn: the gyro's biases "
                                "are learnt at rest, and a bias error turns into a heading error while turning")
     turn_tolerance_rad: float = Field(0.02, gt=0)
+    turn_timeout_s: float = Field(
+        60.0, gt=0, description="sensor time a turn on the spot may take before the inspection is aborted (a half "
+                                "turn takes ~11 s at 0.3 rad/s)")
     heading_gain: float = Field(1.0, ge=0, description="yaw-rate command per radian of heading error")
     position_tolerance_m: float = Field(0.005, gt=0)
     transit_speed_mps: float = Field(0.03, gt=0, le=0.5, description="driving to a rescan zone, not scanning")

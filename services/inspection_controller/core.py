@@ -183,14 +183,24 @@ class TurnTask(Task):
         self.sense = sense
         self.settle = settle_ticks
         self.note = note
+        self.started_ns: int | None = None
 
     def tick(self, ctl: "Core", t_ns: int, out: TickOut) -> None:
         if self.note:
             out.note, self.note = self.note, ""  # announced once, on the task's first tick
+        if self.started_ns is None:
+            self.started_ns = t_ns
         err = wrap_angle(self.target_yaw - ctl.view.yaw_rad)
         if self.sense is not None and abs(err) > math.pi / 2 and err * self.sense < 0:
             err += math.copysign(2.0 * math.pi, self.sense)
         if abs(err) > ctl.settings.turn_tolerance_rad:
+            if (t_ns - self.started_ns) * 1e-9 > ctl.settings.turn_timeout_s:
+                # a robot that cannot turn (wedged, a wheel stalled): end the inspection rather
+                # than spin the wheels until the battery is flat
+                ctl.abort_reason = (f"turn to {math.degrees(self.target_yaw):.0f} deg not done in "
+                                    f"{ctl.settings.turn_timeout_s:g} s (heading {math.degrees(ctl.view.yaw_rad):.1f} deg)")
+                self.done = True
+                return
             rate = min(ctl.settings.turn_rate_radps, max(0.05, abs(err)))
             out.w_radps = math.copysign(rate, err)
             return

@@ -330,3 +330,20 @@ def test_without_the_alignment_the_robot_does_not_turn_before_the_outbound_pass(
     out = collect(settings={"max_travel_m": 0.3, "return_stop_x_m": 0.02, "alignment_turn": False})
     assert all(m.w_radps == 0.0 and m.v_mps == 0.0 for m in _before_the_outbound_scan(out))
     assert "aligning" not in [m.phase for s, m in out if s == "inspection/state"]
+
+
+class StuckPlant(Plant):
+    """A robot whose wheels do not turn it (wedged): it obeys speed, never yaw rate."""
+
+    def _apply_due(self):
+        super()._apply_due()
+        self.w = 0.0
+
+
+def test_a_robot_that_cannot_turn_aborts_the_inspection_instead_of_spinning_forever():
+    out = collect(plant=StuckPlant(), max_s=400)
+    states = [m for s, m in out if s == "inspection/state"]
+    assert states[-1].phase == "aborted"
+    assert any("not done in 60 s" in m.note for m in states)
+    assert not any(m.action == "start" for s, m in out if s == "cmd/scan")  # never got to scan
+    assert [m for s, m in out if s == "cmd/motion"][-1].w_radps == 0.0
