@@ -21,34 +21,51 @@ from pipescan.config import deep_merge
 from services.pose_estimator.config import PoseEstimatorSettings
 from services.pose_estimator.core import Core
 
+from .test_pose_estimator import nan_filled_empty
+
 SPEED_MPS = 0.007   # the default inspection's scan speed (eq. 8-10)
 LEG_S = 12.0        # 8.4 cm each way: the turnaround is what matters, and the test must be fast
 TURN_RADPS = 0.3
 
 
 @lru_cache(maxsize=1)
-def drive():
-    from services.simulator.robot import simulate_robot
-    from services.simulator.scenario import Scenario, default_scenario_path, service_settings
+def scenario():
+    from services.simulator.scenario import Scenario, default_scenario_path
 
-    scenario = Scenario.load(default_scenario_path())
-    robot = scenario.robot
-    # the board turns the wheels at -+w B/2; the skid track makes the body turn slower
-    turn_s = math.pi * robot.effective_track_width_m / (TURN_RADPS * robot.track_width_m)
+    return Scenario.load(default_scenario_path())
+
+
+def half_turn_s() -> float:
+    """How long the robot takes for half a turn on the spot: the board turns the wheels at
+    -+w B/2, and the skid track makes the body turn slower."""
+    robot = scenario().robot
+    return math.pi * robot.effective_track_width_m / (TURN_RADPS * robot.track_width_m)
+
+
+def simulated_drive(profile: list[tuple[float, float, float]], seed: int | None = None):
+    """The simulator's robot on a drive profile: the estimator's inputs in merge order, the truth
+    stamps (sensor time), the truth and the settings the demo hands the pose estimator."""
+    from services.simulator.robot import simulate_robot
+    from services.simulator.scenario import service_settings
+
+    run = simulate_robot(scenario(), profile, seed=scenario().sim.seed if seed is None else seed)
+    enc, imu = run.messages()
+    merged = sorted([(m.stamp_ns, 0, i, "raw/encoders", m) for i, m in enumerate(enc)]
+                    + [(m.stamp_ns, 1, i, "raw/imu", m) for i, m in enumerate(imu)], key=lambda e: e[:3])
+    settings = service_settings(scenario(), "-", "-", "-")["pose_estimator"]
+    return [(s, m) for *_, s, m in merged], run.sensor_time_ns(run.truth["t_s"]), run.truth, settings
+
+
+@lru_cache(maxsize=1)
+def drive():
+    turn_s = half_turn_s()
     t_out = 3.0 + LEG_S
     t_turn = t_out + 1.5
     t_back = t_turn + turn_s + 1.5
     profile = [(0.0, 0.0, 0.0), (3.0, SPEED_MPS, 0.0), (t_out, 0.0, 0.0), (t_turn, 0.0, -TURN_RADPS),
                (t_turn + turn_s, 0.0, 0.0), (t_back, SPEED_MPS, 0.0), (t_back + LEG_S, 0.0, 0.0),
                (t_back + LEG_S + 1.0, 0.0, 0.0)]
-    run = simulate_robot(scenario, profile, seed=scenario.sim.seed)
-    enc, imu = run.messages()
-    merged = sorted([(m.stamp_ns, 0, i, "raw/encoders", m) for i, m in enumerate(enc)]
-                    + [(m.stamp_ns, 1, i, "raw/imu", m) for i, m in enumerate(imu)], key=lambda e: e[:3])
-    truth = run.truth
-    stamps = run.sensor_time_ns(truth["t_s"])
-    settings = service_settings(scenario, "-", "-", "-")["pose_estimator"]
-    return [(s, m) for *_, s, m in merged], stamps, truth, settings, t_turn + turn_s
+    return (*simulated_drive(profile), t_turn + turn_s)
 
 
 @lru_cache(maxsize=2)
@@ -97,15 +114,7 @@ def test_in_pipe_filter_never_reads_uninitialised_memory(monkeypatch):
     """As test_pose_estimator's test of the same name, with the pipe constraint on (on the drive up
     to the middle of the turn, to stay fast)."""
     reference = estimate(share=0.5)
-    real_empty = np.empty
-
-    def poisoned_empty(shape, dtype=float, *args, **kwargs):
-        out = real_empty(shape, dtype, *args, **kwargs)
-        if np.issubdtype(out.dtype, np.floating):
-            out.fill(np.nan)
-        return out
-
-    monkeypatch.setattr(np, "empty", poisoned_empty)
+    monkeypatch.setattr(np, "empty", nan_filled_empty)
     poisoned = estimate(share=0.5)
     for key in reference:
         np.testing.assert_array_equal(poisoned[key], reference[key])
@@ -115,12 +124,7 @@ def pitch_on_a_drive_after(alignment: bool, seed: int = 2) -> np.ndarray:
     """Pitch error (rad) of the EKF while driving out at the scan speed, after the controller's
     start: at rest, then (alignment) half a turn left, rest, half a turn back right, rest. Seed 2
     of the default scenario draws an IMU whose tilt on the robot reads as a 3.5 mrad pitch."""
-    from services.simulator.robot import simulate_robot
-    from services.simulator.scenario import Scenario, default_scenario_path, service_settings
-
-    scenario = Scenario.load(default_scenario_path())
-    robot = scenario.robot
-    turn_s = math.pi * robot.effective_track_width_m / (TURN_RADPS * robot.track_width_m)
+    turn_s = half_turn_s()
     hold = 5.0
     profile, t = [(0.0, 0.0, 0.0)], hold
     if alignment:
@@ -128,17 +132,12 @@ def pitch_on_a_drive_after(alignment: bool, seed: int = 2) -> np.ndarray:
                     (t + turn_s + hold, 0.0, -TURN_RADPS), (t + 2 * turn_s + hold, 0.0, 0.0)]
         t += 2 * (turn_s + hold)
     profile += [(t, SPEED_MPS, 0.0), (t + LEG_S, 0.0, 0.0)]
-    run = simulate_robot(scenario, profile, seed=seed)
-    enc, imu = run.messages()
-    merged = sorted([(m.stamp_ns, 0, i, "raw/encoders", m) for i, m in enumerate(enc)]
-                    + [(m.stamp_ns, 1, i, "raw/imu", m) for i, m in enumerate(imu)], key=lambda e: e[:3])
-    settings = service_settings(scenario, "-", "-", "-")["pose_estimator"]
+    messages, stamps, truth, settings = simulated_drive(profile, seed)
     core = Core(PoseEstimatorSettings.model_validate(settings))
-    poses = [pose for *_, stream, m in merged for out, pose in core.on_message(stream, m) if out == "state/pose"]
-    stamps = run.sensor_time_ns(run.truth["t_s"])
+    poses = [pose for stream, m in messages for out, pose in core.on_message(stream, m) if out == "state/pose"]
     t_pose = np.array([p.stamp_ns for p in poses], dtype=float)
     driving = (t_pose - stamps[0]) * 1e-9 > t + 1.0
-    true_pitch = np.interp(t_pose, stamps, run.truth["rpy_ccs1"][:, 1])
+    true_pitch = np.interp(t_pose, stamps, truth["rpy_ccs1"][:, 1])
     return (np.array([p.rpy_rad[1] for p in poses]) - true_pitch)[driving]
 
 

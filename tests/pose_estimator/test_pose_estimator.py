@@ -193,20 +193,23 @@ def test_the_wheels_cumulative_heading_holds_the_gyro_bias_between_standstills()
     assert with_heading.heading_error(with_heading.ekf)[-1] < 0.5 * without.heading_error(without.ekf)[-1]
 
 
+_real_empty = np.empty
+
+
+def nan_filled_empty(shape, dtype=float, *args, **kwargs):
+    """np.empty with every floating buffer full of NaN: what a filter reads from one shows."""
+    out = _real_empty(shape, dtype, *args, **kwargs)
+    if np.issubdtype(out.dtype, np.floating):
+        out.fill(np.nan)
+    return out
+
+
 def test_the_filter_never_reads_uninitialised_memory(monkeypatch):
     """np.empty hands back whatever the allocator held: a filter that read it would differ between
     a live run and its replay. With every fresh buffer full of NaN the poses are unchanged."""
     run = syn.generate(syn.Trajectory((syn.Segment(2), syn.Segment(6, 0.1, 0.05), syn.Segment(2))), seed=3)
     reference = Result(run).ekf
-    real_empty = np.empty
-
-    def poisoned_empty(shape, dtype=float, *args, **kwargs):
-        out = real_empty(shape, dtype, *args, **kwargs)
-        if np.issubdtype(out.dtype, np.floating):
-            out.fill(np.nan)
-        return out
-
-    monkeypatch.setattr(np, "empty", poisoned_empty)
+    monkeypatch.setattr(np, "empty", nan_filled_empty)
     poisoned = Result(run).ekf
     assert all(math.isfinite(v) for p in poisoned for v in (*p.position_m, *p.rpy_rad, *p.covariance_diag))
     assert poisoned == reference
