@@ -21,7 +21,7 @@ import yaml
 
 from replay.bus import BusSession
 from replay.digest import RAW
-from replay.history import ArchiveClient
+from replay.history import ArchiveClient, archive_filler_key
 from replay.recording import Recording, RecordedMessage
 from replay.synthetic import SyntheticInspection
 from schemas import encode
@@ -69,6 +69,15 @@ def test_base_archive_fetches_missing_ranges_from_the_robot_archive(tmp_path):
             for m in live:
                 session.publish(m)
             session.finish_inputs()
+            # stop the robot only once the base has seen the battery gap it can never fill and said
+            # so on the bus (its filler token): a stop before that has nothing to wait for
+            _wait_for_gap_seen(tmp_path / "logs" / "base-archiver.log", "raw/battery")
+            filler = archive_filler_key(ROBOT, "robot", "base")
+            deadline = time.monotonic() + 30
+            while not any(r.ok is not None for r in session.bus.session.liveliness().get(filler, timeout=1.0)):
+                assert time.monotonic() < deadline, "the base archive never announced that it is filling"
+                time.sleep(0.1)
+            time.sleep(0.5)  # the robot archive's liveliness subscriber hears it too
             robot = session.procs["archiver"].popen
             robot.send_signal(signal.SIGTERM)
             time.sleep(3.0)
@@ -102,3 +111,15 @@ def test_base_archive_fetches_missing_ranges_from_the_robot_archive(tmp_path):
                  if line.startswith("{")]
     assert next(e for e in robot_log if e["event"] == "drain_waits_for_fillers")["fillers"] == ["base"]
     assert next(e for e in robot_log if e["event"] == "stopped")["t"] >= base_stopped["t"]
+
+
+def _wait_for_gap_seen(log_path, stream: str, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for line in log_path.read_text().splitlines():
+            if line.startswith("{"):
+                e = json.loads(line)
+                if e.get("event") == "gap_seen" and e.get("stream") == stream:
+                    return
+        time.sleep(0.1)
+    raise AssertionError(f"the base archive never saw the {stream} gap")
