@@ -176,13 +176,15 @@ def components(batch_bytes: int, number: int = 20000) -> list[tuple[str, float]]
     """In-process cost of each step the typed path adds, us per message (best of 5)."""
     import timeit
 
-    from schemas.codec import decoder_for, encode_framed, encoder_for, with_seq
+    from schemas.codec import decoder_for, encode_framed, encoder_for, stamped_encoder_for, with_seq
 
     batch = with_seq(make_batch(batch_bytes), 1)
     packed, framed = encode(batch), encode_framed(batch)
     encode_one, decode_one = encoder_for(PointBatch), decoder_for(PointBatch)
+    encode_stamped = stamped_encoder_for(PointBatch)
     steps = [
-        ("with_seq (publish: the stamped copy)", lambda: with_seq(batch, 2)),
+        ("encode with seq (what a publisher sends)", lambda: encode_stamped(batch, 2)),
+        ("with_seq + encode (before: a stamped copy)", lambda: encode_one(with_seq(batch, 2))),
         ("encode, packed frame", lambda: encode_one(batch)),
         ("encode, JSON-header frame (before)", lambda: encode_framed(batch)),
         ("decode, packed frame (validated)", lambda: decode_one(packed)),

@@ -27,7 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from pipescan.errors import RejectedMessage
 from schemas import Message, alive_key, data_key, health_key, robot_prefix
-from schemas.codec import decoder_for, encoder_for, with_seq
+from schemas.codec import decoder_for, stamped_encoder_for, with_seq
 from schemas.keys import STREAMS, model_for_stream
 from schemas.packed import plan_for
 
@@ -124,7 +124,7 @@ class TypedPublisher:
         self.key = key
         self.model = model
         self.next_seq = 0
-        self._encode = encoder_for(model)
+        self._encode = stamped_encoder_for(model)
         self.advanced = store_forward is not None
         if store_forward is None:
             self._publisher = session.declare_publisher(
@@ -158,14 +158,15 @@ class TypedPublisher:
         self.next_seq += 1
         return stamped
 
-    def put(self, message: Message) -> Message:
-        # stamp_seq inlined: this runs for every message published
+    def put(self, message: Message) -> int:
+        """Publish the message with this stream's next sequence number; returns that number.
+        The frame gets the number as it is encoded: no stamped copy of the message is made."""
         if type(message) is not self.model and not isinstance(message, self.model):
             raise TypeError(f"{self.key} carries {self.model.__name__}, not {type(message).__name__}")
-        stamped = with_seq(message, self.next_seq)
-        self.next_seq += 1
-        self._publisher.put(self._encode(stamped))
-        return stamped
+        seq = self.next_seq
+        self._publisher.put(self._encode(message, seq))
+        self.next_seq = seq + 1
+        return seq
 
     def has_matching_subscribers(self) -> bool:
         """Whether a subscriber somewhere matches this key (Zenoh matching status)."""

@@ -43,7 +43,7 @@ class InProcessPipeline:
             for stream in spec.all_inputs:
                 self._consumers.setdefault(stream, []).append(self.hosts[name])
 
-    def _publish(self, stream: str, message: Message) -> Message:
+    def _publish(self, stream: str, message: Message) -> int:
         seq = self.next_seq.get(stream, 0)
         self.next_seq[stream] = seq + 1
         sent = with_seq(message, seq)
@@ -51,7 +51,7 @@ class InProcessPipeline:
         if self.on_output is not None:
             self.on_output(stream, sent)
         self.feed(stream, sent)
-        return sent
+        return seq
 
     def feed(self, stream: str, message: Message) -> None:
         for host in self._consumers.get(stream, ()):

@@ -145,7 +145,7 @@ class StampMerger:
 class CoreHost:
     """Everything between received bytes and a core, the same on the bus and in process."""
 
-    def __init__(self, spec: ServiceSpec, core: ServiceCore, publish: Callable[[str, Message], Message],
+    def __init__(self, spec: ServiceSpec, core: ServiceCore, publish: Callable[[str, Message], int],
                  log: ServiceLog, max_skew_ns: int = 5_000_000_000) -> None:
         self.spec = spec
         self.core = core
@@ -220,9 +220,9 @@ class CoreHost:
         for out_stream, out in outputs:
             if out_stream not in self.outputs_allowed:
                 raise ConfigError(f"{self.spec.name} emitted {out_stream!r}, not among its outputs in graph.yaml")
-            sent = self.publish(out_stream, out)
+            seq = self.publish(out_stream, out)
             counts[out_stream] = counts.get(out_stream, 0) + 1
-            self.last_seq_out[out_stream] = sent.seq
+            self.last_seq_out[out_stream] = seq
 
     def finish(self) -> None:
         if self.merger is not None:
@@ -337,7 +337,8 @@ class ServiceNode:
         return []
 
     # -- plumbing -------------------------------------------------------------------------------
-    def publish(self, stream: str, message: Message) -> Message:
+    def publish(self, stream: str, message: Message) -> int:
+        """Send one output; returns the sequence number it went with."""
         return self.publishers[stream].put(message)
 
     def _enqueue(self, key: str, payload: bytes) -> None:

@@ -99,7 +99,7 @@ class ArchiveRestorer:
                 stats.regenerated_suppressed += 1
                 if stamped.seq == last_seq[stream] and encode_json(stamped) != last_out[stream]:
                     stats.last_mismatch.append(stream)
-                return stamped
+                return stamped.seq
             stats.published_during_restore += 1
             return live_publish(stream, message)
 

@@ -70,6 +70,25 @@ def encoder_for(model: type[M]) -> Callable[[M], bytes]:
     return encode_one
 
 
+def stamped_encoder_for(model: type[M]) -> Callable[[M, int], bytes]:
+    """`encoder_for(model)(with_seq(message, seq))`, what a publisher sends: a packed model gets
+    the sequence number written into its frame, without the stamped copy of the message."""
+    plan = plan_for(model)
+    if plan is None:
+        return lambda message, seq: encode(with_seq(message, seq))
+    encode_packed = plan.encode
+
+    def encode_stamped(message: M, seq: int) -> bytes:
+        if type(message) is model:
+            try:
+                return encode_packed(message, seq)
+            except _Unpackable:
+                pass
+        return encode(with_seq(message, seq))
+
+    return encode_stamped
+
+
 def encode_framed(message: Message) -> bytes:
     """Bus form with a JSON header (MAGIC), for any message."""
     blobs: list[bytes] = []

@@ -62,7 +62,7 @@ class PackedPlan:
     fixed_size: int                     # prefix + struct: where the table's bytes start
     description: str                    # what the fingerprint is taken of
     source: str                         # the generated encoder and decoder (for reading, debugging)
-    encode: Callable[[Message], bytes]  # raises _Unpackable for values the struct cannot hold
+    encode: Callable[..., bytes]        # (message, seq=None); raises _Unpackable for values the struct cannot hold
     decode: Callable[[Any, int], Message]  # (buffer, its length) after the prefix matched
 
 
@@ -184,7 +184,9 @@ def _compile(model: type[Message]) -> PackedPlan:
                 checks.append(f"if {v} {fails} B{i}_{k}: {fail(fname, f'Input should be {words} {limit}', v)}")
                 fast.append(f"{v} {fails} B{i}_{k}")
             built.append(f"{fname!r}: {v}")
-            packed.append(f"d[{fname!r}]")
+            # a publisher stamps the sequence number as it encodes (no stamped copy of the model);
+            # the bound check stays the struct's and the decoder's
+            packed.append("(d['seq'] if seq is None else seq)" if fname == "seq" else f"d[{fname!r}]")
             desc.append(f"{fname}:{ann.__name__}{_bounds(field)!r}")
         elif typing.get_origin(ann) is tuple and typing.get_args(ann) \
                 and all(a is float for a in typing.get_args(ann)):
@@ -265,7 +267,8 @@ def _compile(model: type[Message]) -> PackedPlan:
         "    except IndexError:",
         f"        refuse(data, size, {values})",
         "",
-        "def encode(m):",
+        "def encode(m, seq=None):",
+        "    # seq: the sequence number to send instead of the message's own (a publisher's next)",
         "    d = m.__dict__",
         f"    table = d[{table_name!r}]",
         f"    if type(table) is not TABLE or {' or '.join(enc_checks)}:",

@@ -11,7 +11,7 @@ from pipescan.errors import RejectedMessage
 from schemas import (ALL_MESSAGES, PointBatch, PointTable, RingSegmentation, RingTable, decode, encode, encode_json,
                      to_json_form)
 from schemas.base import Message
-from schemas.codec import MAGIC, MAGIC_PACKED, encode_framed, with_seq
+from schemas.codec import MAGIC, MAGIC_PACKED, encode_framed, stamped_encoder_for, with_seq
 from schemas.packed import compile_plan, plan_for
 
 
@@ -67,6 +67,25 @@ def test_packed_frame_decodes_to_the_message_the_json_header_decodes_to(name):
     with pytest.raises(ValidationError):
         a.seq = 1  # still frozen
     assert with_seq(a, 11).seq == 11
+
+
+@pytest.mark.parametrize("name", sorted(MESSAGES))
+def test_a_publisher_stamps_the_sequence_number_as_it_encodes(name):
+    """What TypedPublisher.put sends is the stamped copy's frame, byte for byte, in every frame
+    kind, without that copy being made (and the message itself keeps its own number)."""
+    message = MESSAGES[name]()
+    stamped = stamped_encoder_for(type(message))
+    for seq in (0, 1, 12345, 2 ** 62):
+        assert stamped(message, seq) == encode(with_seq(message, seq))
+        assert decode(stamped(message, seq), type(message)).seq == seq
+    assert message.seq != 0
+    # past the struct's i8: the JSON-header frame, as encode would send it
+    assert stamped(message, 2 ** 64).startswith(MAGIC)
+    assert decode(stamped(message, 2 ** 64), type(message)).seq == 2 ** 64
+    # a model without a plan
+    from schemas import Health
+    health = Health(stamp_ns=5, service="segmenter", state="running", uptime_s=1.0)
+    assert stamped_encoder_for(Health)(health, 7) == encode(with_seq(health, 7))
 
 
 @pytest.mark.parametrize("kind", [bytes, bytearray, memoryview])
