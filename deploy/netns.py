@@ -460,7 +460,11 @@ def scenario_services(topo: Topology, args: argparse.Namespace) -> dict:
     topo.stop(sup_robot, grace_s=20)
     topo.stop(sup_base, grace_s=20)
     topo.stop(proxy)
-    expected = {**{n: "robot" for n in _side_services("robot")}, **{n: "base" for n in _side_services("base")}}
+    # the deployment's processes: each side's services, and an archiver on each side (an instance
+    # named after its archive, so `pipescan status` shows both)
+    expected = {**{n: "robot" for n in _side_services("robot") if n != "archiver"},
+                **{n: "base" for n in _side_services("base") if n != "archiver"},
+                "archiver.robot": "robot", "archiver.base": "base"}
     alive_before = {s["service"] for s in before["services"] if s["alive"]}
     ok = set(expected) <= alive_before
     if args.kill:

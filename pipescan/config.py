@@ -32,6 +32,10 @@ class ServiceConfig(BaseModel, Generic[S]):
     model_config = ConfigDict(extra="forbid")
 
     robot: str = Field(DEFAULT_ROBOT, pattern=r"^[A-Za-z0-9_-]+$", description="robot id: pipescan/<robot>/<stream>")
+    instance: str = Field(
+        "", pattern=r"^[A-Za-z0-9_-]*$", description="which one of a service that runs more than once on the bus "
+        "(the robot's and the base station's archiver): its health and liveliness go by <service>.<instance>; "
+        "'' for the only one (a named archiver defaults to its archive name)")
     bus: BusConfig = Field(default_factory=BusConfig)
     health_period_s: float = Field(1.0, gt=0, description="health message period, wall time")
     drain_timeout_s: float = Field(10.0, ge=0, description="on SIGTERM, wait at most this long for upstream")

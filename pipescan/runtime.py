@@ -297,6 +297,10 @@ class ServiceNode:
         self.spec = spec
         self.config = config
         self.core = core
+        # what health, liveliness and `pipescan status` call this process: the service, and which
+        # one when a service runs twice on the bus
+        instance = config.instance or self.default_instance()
+        self.instance_name = f"{spec.name}.{instance}" if instance else spec.name
         self.log = ServiceLog(spec.name, config.log_level)
         self.stop_requested = threading.Event()
         self.inbox: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()
@@ -329,6 +333,10 @@ class ServiceNode:
 
     def extra_health(self) -> dict[str, Any]:
         return {}
+
+    def default_instance(self) -> str:
+        """The instance name when the configuration gives none ('': the service's name alone)."""
+        return ""
 
     def drain_also_waits_for(self) -> list[str]:
         """Services beyond the ordered upstream that a stop must wait for right now: a core held
@@ -367,7 +375,7 @@ class ServiceNode:
         fields = self.host.health_fields() if self.host else {}
         fields.update(self.extra_health())
         stamp = self.host.watermark_ns if self.host else 0
-        return Health(stamp_ns=stamp, service=self.spec.name, state=state or self.state,
+        return Health(stamp_ns=stamp, service=self.instance_name, state=state or self.state,
                       uptime_s=round(time.monotonic() - self.started_wall, 3), **fields)
 
     def _restore(self) -> None:
@@ -428,7 +436,7 @@ class ServiceNode:
             self.bus = bus
             for stream in self.spec.outputs:
                 self.publishers[stream] = bus.publisher(stream)
-            health_pub = bus.health_publisher(self.spec.name)
+            health_pub = bus.health_publisher(self.instance_name)
             self.host = CoreHost(self.spec, self.core or _NoCore(self.spec.name), self.publish, self.log,
                                  int(self.config.max_skew_s * 1e9))
             if self.spec.consumes_everything:
@@ -438,7 +446,7 @@ class ServiceNode:
                     bus.subscribe_stream(stream, self._enqueue)
             bus.subscribe_raw(f"pipescan/{self.config.robot}/{HEALTH_PREFIX}/*", self._on_health)
             bus.watch_alive(self._on_alive)
-            bus.declare_alive(self.spec.name)
+            bus.declare_alive(self.instance_name)
             self.on_start()
             self._restore()
             self.state = "running"

@@ -34,6 +34,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def side_of(name: str) -> str:
+    """Where a service runs: its side in the graph; an instance named after a side
+    (`archiver.robot`, `archiver.base`) runs there; '?' for names the graph does not know."""
+    service, _, instance = name.partition(".")
+    if instance in ("robot", "base"):
+        return instance
+    spec = load_graph().services.get(service)
+    return spec.side if spec is not None else "?"
+
+
+def seen_alive(rows: list[dict], service: str) -> bool:
+    """A graph service is up if it, or any instance of it, is alive."""
+    return any(r["alive"] and r["service"].partition(".")[0] == service for r in rows)
+
+
 class StatusCollector:
     def __init__(self) -> None:
         self.alive: dict[str, bool] = {}
@@ -55,15 +70,13 @@ class StatusCollector:
             del hist[:-2]
 
     def rows(self) -> list[dict]:
-        graph = load_graph()
         with self.lock:
-            names = sorted(set(self.alive) | set(self.health),
-                           key=lambda n: (graph.services[n].side if n in graph.services else "~", n))
+            names = sorted(set(self.alive) | set(self.health), key=lambda n: (side_of(n), n))
             rows = []
             for name in names:
                 hist = self.health.get(name, [])
                 last = hist[-1] if hist else None
-                row = {"service": name, "side": graph.services[name].side if name in graph.services else "?",
+                row = {"service": name, "side": side_of(name),
                        "alive": self.alive.get(name, False), "state": last.state if last else None,
                        "uptime_s": last.uptime_s if last else None, "in_per_s": None, "out_per_s": None,
                        "rate_kind": None, "lag_ms": round(last.lag_ns / 1e6, 1) if last else None,
@@ -87,7 +100,7 @@ def table(rows: list[dict], expected: dict[str, str]) -> str:
     lines = [" | ".join(head), " | ".join("-" * len(h) for h in head)]
     seen = set()
     for r in rows:
-        seen.add(r["service"])
+        seen.add(r["service"].partition(".")[0])
         mark = "~" if r["rate_kind"] == "average" else ""
         cells = [r["service"], r["side"], "yes" if r["alive"] else "NO", r["state"] or "-",
                  "-" if r["uptime_s"] is None else f"{r['uptime_s']:.0f}",
@@ -120,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     rows = collector.rows()
     expected = {n: s.side for n, s in load_graph().services.items()}
     result = {"robot": robot, "listened_s": args.listen_s, "services": rows,
-              "missing": sorted(n for n in expected if not any(r["service"] == n and r["alive"] for r in rows))}
+              "missing": sorted(n for n in expected if not seen_alive(rows, n))}
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2) if args.json else table(rows, expected))

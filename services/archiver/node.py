@@ -110,6 +110,10 @@ class Node(ServiceNode):
         self._fillers: set[str] = set()  # archives filling from this one, alive now
         self._fillers_lock = threading.Lock()
 
+    def default_instance(self) -> str:
+        # the robot's and the base station's archivers: two rows in `pipescan status`, not one
+        return self.config.settings.archive
+
     # -- life cycle ------------------------------------------------------------------------------
     def on_start(self) -> None:
         s = self.config.settings
