@@ -189,6 +189,8 @@ class PackedTable(BaseModel):
     "xyz_m:f8[3],stamp_ns:i8". One blob a message keeps validation to one check however many
     columns there are, and each column reads back as a zero-copy numpy view:
     `table["xyz_m"]` -> (rows, 3) float64. Streams pin their layout with a Literal subclass.
+    `data` is bytes, or, in a table decoded from a packed bus frame, a read-only memoryview of
+    that (immutable) frame: equal to and hashing as the same bytes, and copied by bytes(data).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")

@@ -142,7 +142,8 @@ def decode(data: bytes | bytearray | memoryview, model: type[M]) -> M:
     pydantic-core parses and validates the JSON in one pass (no json.loads, no intermediate dict);
     blobs stay views on `data` until the field validator copies each into its bytes. A packed
     frame is read from `data` in place (a bytearray or memoryview is not copied first); its
-    table's bytes are copied once, into the message."""
+    table's bytes are a read-only view of `data` if `data` is bytes (immutable: the message keeps
+    the frame alive, nothing is copied), else copied once into the message."""
     if data[:4] == MAGIC_PACKED:
         plan = plan_for(model)
         if plan is None or data[:len(plan.prefix)] != plan.prefix:

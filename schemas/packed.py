@@ -226,7 +226,10 @@ def _compile(model: type[Message]) -> PackedPlan:
             size_check = f"size != FIXED + {v}_rows * R{i}[{v}_layout]"
             checks.append(f"if {size_check}: _bad_size(size, FIXED, {v}_rows, R{i}[{v}_layout])")
             fast.append(f"{v}_layout >= {len(layouts)} or {size_check}")
-            built.append(f"{fname!r}: _new_table(T{i}, L{i}[{v}_layout], {v}_rows, bytes(data[FIXED:]))")
+            # an immutable frame (bytes) lends the table a read-only view of itself, no copy; a
+            # mutable buffer (bytearray, memoryview) is copied, so no one can change a message
+            built.append(f"{fname!r}: _new_table(T{i}, L{i}[{v}_layout], {v}_rows, "
+                         f"_view(data)[FIXED:] if type(data) is bytes else bytes(data[FIXED:]))")
             packed.append(f"LI{i}[t['layout']]")
             packed.append("t['rows']")
             consts["_table_name"] = fname
@@ -282,7 +285,7 @@ def _compile(model: type[Message]) -> PackedPlan:
     source = "\n".join(lines) + "\n"
     namespace: dict[str, Any] = dict(
         consts, _BOOL=(False, True), _unpack=body.unpack_from, _pack=body.pack, _struct_error=struct.error, _INF=math.inf,
-        RejectedMessage=RejectedMessage, _invalid=_invalid, _bad_size=_bad_size, _new_table=_new_table,
+        _view=memoryview, RejectedMessage=RejectedMessage, _invalid=_invalid, _bad_size=_bad_size, _new_table=_new_table,
         _new_message=_new_message, _Unpackable=_Unpackable, MODEL=model, TABLE=table_class,
         PREFIX=prefix, FIXED=fixed)
     exec(compile(source, f"<packed plan of {model.__name__}>", "exec"), namespace)

@@ -58,7 +58,13 @@ def test_packed_frame_decodes_to_the_message_the_json_header_decodes_to(name):
     assert a == b == message
     # the same Python types, field by field, and the same fields counted as set
     assert {k: type(v) for k, v in a.__dict__.items()} == {k: type(v) for k, v in b.__dict__.items()}
-    assert {k: type(v) for k, v in a.points.__dict__.items()} == {k: type(v) for k, v in b.points.__dict__.items()}
+    assert {k: type(v) for k, v in a.points.__dict__.items() if k != "data"} == \
+        {k: type(v) for k, v in b.points.__dict__.items() if k != "data"}
+    # the table's bytes: a read-only view of the (immutable) frame itself, not a copy of them
+    view = a.points.data
+    assert type(view) is memoryview and view.readonly and view.obj is packed
+    assert view == b.points.data and bytes(view) == b.points.data and type(b.points.data) is bytes
+    assert hash(a) == hash(b) and hash(a.points) == hash(message.points)
     assert type(a.points) is type(b.points)
     assert a.__pydantic_fields_set__ == b.__pydantic_fields_set__
     assert a.points.__pydantic_fields_set__ == b.points.__pydantic_fields_set__
@@ -93,7 +99,9 @@ def test_any_buffer_decodes_and_the_table_does_not_alias_it(kind):
     message = point_batch()
     buf = kind(bytearray(encode(message))) if kind is not bytes else encode(message)
     got = decode(buf, PointBatch)
-    assert got == message and type(got.points.data) is bytes
+    assert got == message
+    # bytes cannot change: the table views them; a mutable buffer is copied, the copy is the table's
+    assert type(got.points.data) is (memoryview if kind is bytes else bytes)
     if kind is not bytes:
         raw = buf.obj if kind is memoryview else buf
         raw[-4:] = b"\xff\xff\xff\xff"
