@@ -26,7 +26,7 @@ from pydantic import ValidationError
 from pipescan.errors import RejectedMessage
 
 from .base import Message
-from .packed import (MAGIC_PACKED, _Unpackable, _new, _set, _set_extra, _set_fields_set, _set_private,
+from .packed import (MAGIC_PACKED, _Unpackable, _new, _set_dict, _set_extra, _set_fields_set, _set_private,
                      diagnose_prefix, plan_for)
 
 M = TypeVar("M", bound=Message)
@@ -104,15 +104,15 @@ def encode_framed(message: Message) -> bytes:
 
 def with_seq(message: M, seq: int) -> M:
     """`message.model_copy(update={"seq": seq})`, without its generic machinery: this runs for every
-    published message. Messages are frozen, so the fields themselves are shared, not copied."""
+    message stamped in process. Messages are frozen, so the fields themselves are shared, not copied."""
     if message.seq == seq and "seq" in message.__pydantic_fields_set__:
         return message
     if message.__pydantic_extra__ is not None or message.__pydantic_private__ is not None:
         return message.model_copy(update={"seq": seq})
     fields = message.__dict__.copy()
     fields["seq"] = seq
-    stamped = _new(type(message))  # new_instance, inlined
-    _set(stamped, "__dict__", fields)
+    stamped = _new(type(message))  # model_construct, written out (schemas/packed.py)
+    _set_dict(stamped, fields)
     _set_fields_set(stamped, message.__pydantic_fields_set__ | _SEQ)
     _set_extra(stamped, None)
     _set_private(stamped, None)

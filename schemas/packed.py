@@ -128,6 +128,7 @@ def _compile(model: type[Message]) -> PackedPlan:
                                   # values raises IndexError there, which also takes the slow path)
     packed: list[str] = []        # encoder expressions, in struct order
     table = None
+    table_build = ("", "")        # the table's class and its __dict__, as expressions
 
     def fail(loc: str, msg: str, value: str) -> str:
         return f"_invalid({loc!r}, {msg!r}, {value})"
@@ -228,8 +229,9 @@ def _compile(model: type[Message]) -> PackedPlan:
             fast.append(f"{v}_layout >= {len(layouts)} or {size_check}")
             # an immutable frame (bytes) lends the table a read-only view of itself, no copy; a
             # mutable buffer (bytearray, memoryview) is copied, so no one can change a message
-            built.append(f"{fname!r}: _new_table(T{i}, L{i}[{v}_layout], {v}_rows, "
-                         f"_view(data)[FIXED:] if type(data) is bytes else bytes(data[FIXED:]))")
+            table_build = (f"T{i}", f"{{'layout': L{i}[{v}_layout], 'rows': {v}_rows, 'data': "
+                           f"_view(data)[FIXED:] if type(data) is bytes else bytes(data[FIXED:])}}")
+            built.append(f"{fname!r}: table")
             packed.append(f"LI{i}[t['layout']]")
             packed.append("t['rows']")
             consts["_table_name"] = fname
@@ -266,7 +268,19 @@ def _compile(model: type[Message]) -> PackedPlan:
         f"    if {' or '.join(fast)}:",
         f"        refuse(data, size, {values})",
         "    try:",
-        f"        return _new_message(MODEL, {{{', '.join(built)}}})",
+        # the two instances built in place (new_instance, inlined: this runs for every message
+        # received); a frame carries every field, so all are set, as the JSON decoder sees them
+        f"        table = _new({table_build[0]})",
+        f"        _set_dict(table, {table_build[1]})",
+        "        _set_fields_set(table, set(_TABLE_FIELDS))",
+        "        _set_extra(table, None)",
+        "        _set_private(table, None)",
+        "        m = _new(MODEL)",
+        f"        _set_dict(m, {{{', '.join(built)}}})",
+        "        _set_fields_set(m, set(ALL_FIELDS))",
+        "        _set_extra(m, None)",
+        "        _set_private(m, None)",
+        "        return m",
         "    except IndexError:",
         f"        refuse(data, size, {values})",
         "",
@@ -285,8 +299,10 @@ def _compile(model: type[Message]) -> PackedPlan:
     source = "\n".join(lines) + "\n"
     namespace: dict[str, Any] = dict(
         consts, _BOOL=(False, True), _unpack=body.unpack_from, _pack=body.pack, _struct_error=struct.error, _INF=math.inf,
-        _view=memoryview, RejectedMessage=RejectedMessage, _invalid=_invalid, _bad_size=_bad_size, _new_table=_new_table,
-        _new_message=_new_message, _Unpackable=_Unpackable, MODEL=model, TABLE=table_class,
+        _view=memoryview, RejectedMessage=RejectedMessage, _invalid=_invalid, _bad_size=_bad_size,
+        _new=_new, _set_dict=_set_dict, _set_fields_set=_set_fields_set, _set_extra=_set_extra,
+        _set_private=_set_private, _TABLE_FIELDS=_TABLE_FIELDS, ALL_FIELDS=frozenset(model.model_fields),
+        _Unpackable=_Unpackable, MODEL=model, TABLE=table_class,
         PREFIX=prefix, FIXED=fixed)
     exec(compile(source, f"<packed plan of {model.__name__}>", "exec"), namespace)
     return PackedPlan(model, prefix, body, tuple(body_names), fixed, description, source, namespace["encode"], namespace["decode"])
@@ -302,33 +318,15 @@ def _bad_size(size: int, fixed: int, rows: int, row_bytes: int) -> typing.NoRetu
 
 
 # Building a validated model without validating again: what BaseModel.model_construct does, minus
-# its generic machinery. The slots are set through their descriptors (a third faster than
-# object.__setattr__); this runs twice for every packed message received.
-_set = object.__setattr__
+# its generic machinery, written out in each plan's decoder (twice for every packed message
+# received) and in codec.with_seq. The slots are set through their descriptors, a third faster
+# than object.__setattr__.
 _new = object.__new__
+_set_dict = BaseModel.__dict__["__dict__"].__set__
 _set_fields_set = BaseModel.__dict__["__pydantic_fields_set__"].__set__
 _set_extra = BaseModel.__dict__["__pydantic_extra__"].__set__
 _set_private = BaseModel.__dict__["__pydantic_private__"].__set__
 _TABLE_FIELDS = frozenset(("layout", "rows", "data"))
-
-
-def new_instance(cls: type[BaseModel], fields: dict[str, Any], fields_set: set[str]) -> Any:
-    """An instance of `cls` with these field values (already valid), no extra or private values."""
-    obj = _new(cls)
-    _set(obj, "__dict__", fields)
-    _set_fields_set(obj, fields_set)
-    _set_extra(obj, None)
-    _set_private(obj, None)
-    return obj
-
-
-def _new_table(cls: type[PackedTable], layout: str, rows: int, data: bytes) -> PackedTable:
-    return new_instance(cls, {"layout": layout, "rows": rows, "data": data}, set(_TABLE_FIELDS))
-
-
-def _new_message(cls: type[Message], fields: dict[str, Any]) -> Message:
-    # decoded from a frame that carries every field, as the JSON decoder sees them: all set
-    return new_instance(cls, fields, set(fields))
 
 
 def diagnose_prefix(data: Any, model: type[Message], plan: PackedPlan | None) -> RejectedMessage:
