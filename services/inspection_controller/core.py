@@ -309,11 +309,16 @@ def _union(zones: list[RescanZone]) -> RescanZone:
 class Core(ServiceCore):
     settings: InspectionControllerSettings
 
+    def ticks_for(self, seconds: float) -> int:
+        """Control ticks that last at least `seconds` (a rest is never cut short), not one more
+        for a float's rounding (0.3 s of 100 ms ticks is 3, not 4)."""
+        return max(0, math.ceil(seconds * 1000 / self.settings.tick_ms - 1e-9))
+
     def __init__(self, settings: InspectionControllerSettings) -> None:
         super().__init__(settings)
         s = settings
         self.tick_ns = s.tick_ms * 1_000_000
-        self.hold_ticks = int(round(s.hold_after_pass_s * 1000 / s.tick_ms))
+        self.hold_ticks = self.ticks_for(s.hold_after_pass_s)
         self.view = RobotView()
         self.next_tick_ns: int | None = None
         self.tick_count = 0
@@ -344,7 +349,7 @@ class Core(ServiceCore):
             # robot (and the accelerometer's x offset) all read as pitch; half a turn reverses the
             # slope and not the others. Back the other way, so that the gyro's scale error cancels
             # in the heading. At rest first, so that the gyro's biases are known while turning.
-            settle = int(math.ceil(s.alignment_hold_s * 1000 / s.tick_ms))
+            settle = self.ticks_for(s.alignment_hold_s)
             note = "alignment: half a turn and back (the pipe's slope against the IMU's tilt)"
             self.tasks += [TurnTask(0.0, settle_ticks=settle, note=note, phase="aligning"),
                            TurnTask(math.pi, sense=1.0, settle_ticks=settle, phase="aligning"),

@@ -347,3 +347,12 @@ def test_a_robot_that_cannot_turn_aborts_the_inspection_instead_of_spinning_fore
     assert any("not done in 60 s" in m.note for m in states)
     assert not any(m.action == "start" for s, m in out if s == "cmd/scan")  # never got to scan
     assert [m for s, m in out if s == "cmd/motion"][-1].w_radps == 0.0
+
+
+def test_rests_last_at_least_their_seconds_and_not_a_tick_more():
+    # 0.3 s of 100 ms ticks is 3 ticks (0.3 * 1000 / 100 is 3.0000000000000004 in floats);
+    # 0.25 s needs 3 (2 would cut the rest short); the pass-end hold and the alignment rests agree
+    core = make_core("inspection_controller", {"tick_ms": 100, "hold_after_pass_s": 0.3, "alignment_hold_s": 0.25})
+    assert [core.ticks_for(t) for t in (0.0, 0.1, 0.25, 0.3, 0.7, 5.0)] == [0, 1, 3, 3, 7, 50]
+    assert core.hold_ticks == 3
+    assert [t.settle for t in core.tasks if getattr(t, "phase", "") == "aligning"] == [3, 3, 3]
