@@ -51,55 +51,94 @@ def build_report(monitor: Monitor, nominal_mm: float, source: str) -> Inspection
     return InspectionReport(source=source, pipe=summarise_rings(monitor.rings, nominal_mm), defects=defects)
 
 
-def run_demo(scenario_path: str | None, seed: int | None, out_dir: Path, robot: str, timeout_s: float,
-             overrides: dict[str, dict[str, Any]], progress: Any) -> int:
-    from pipescan.commands.demo import clean_run_dir
-    from services.simulator.scenario import Scenario
+class LiveInspection:
+    """A simulated inspection as the demo runs it: a router, the simulator on its pseudo-terminals
+    and every service of the graph as a process on loopback, with a monitor on the bus. `start`
+    brings them up in order (every consumer alive before the source, so nothing is published
+    unheard); `check` raises if a process died; `stop` stops the simulator, then the services
+    (they drain in graph order), and returns their exit codes. The demo and the restart tests
+    share it, so they start a run the same way."""
 
-    scenario_file = Path(scenario_path) if scenario_path else DEFAULT_SCENARIO
-    scenario = Scenario.load(scenario_file)  # refuses a bad scenario before anything starts
-    clean_run_dir(out_dir)
-    out_dir = out_dir.resolve()
-    services = load_graph().topological_order()
-    pipeline = LocalPipeline(run_dir=out_dir, robot=robot, services=services)
-    sim_args = ["simulate", "--scenario", str(scenario_file), "--out", str(out_dir),
-                "--pty-dir", str(out_dir / "dev"), "--rate", "max"]
-    if seed is not None:
-        sim_args += ["--seed", str(seed)]
-    simulator = ManagedProcess("simulator", pipescan_argv(*sim_args), out_dir / "logs" / "simulator.log",
-                               stdout_pipe=True)
-    monitor: Monitor | None = None
-    exit_code = 1
-    failure = ""
-    try:
+    def __init__(self, scenario_file: Path, out_dir: Path, robot: str = "pig-01", seed: int | None = None,
+                 overrides: dict[str, dict[str, Any]] | None = None) -> None:
+        from services.simulator.scenario import Scenario
+
+        self.scenario_file = scenario_file
+        self.scenario = Scenario.load(scenario_file)  # refuses a bad scenario before anything starts
+        self.out_dir = out_dir
+        self.robot = robot
+        self.seed = seed
+        self.overrides = overrides or {}
+        self.services = load_graph().topological_order()
+        unknown = set(self.overrides) - set(self.services)
+        if unknown:
+            raise PipescanError(f"--set names unknown services: {sorted(unknown)}")
+        self.pipeline = LocalPipeline(run_dir=out_dir, robot=robot, services=self.services)
+        sim_args = ["simulate", "--scenario", str(scenario_file), "--out", str(out_dir),
+                    "--pty-dir", str(out_dir / "dev"), "--rate", "max"]
+        if seed is not None:
+            sim_args += ["--seed", str(seed)]
+        self.simulator = ManagedProcess("simulator", pipescan_argv(*sim_args), out_dir / "logs" / "simulator.log",
+                                        stdout_pipe=True)
+        self.monitor: Monitor | None = None
+
+    def start(self) -> Monitor:
+        pipeline, services, scenario = self.pipeline, self.services, self.scenario
         pipeline.start_router()
-        simulator.start()
-        assert simulator.proc is not None and simulator.proc.stdout is not None
-        ready = json.loads(simulator.proc.stdout.readline() or "{}")
+        self.simulator.start()
+        assert self.simulator.proc is not None and self.simulator.proc.stdout is not None
+        ready = json.loads(self.simulator.proc.stdout.readline() or "{}")
         if ready.get("event") != "ready":
-            raise PipelineError(f"the simulator did not start; see {simulator.log_path}")
-        settings = demo_settings(scenario, out_dir, {"tvs": ready["tvs"], "robot": ready["robot"]})
-        pipeline.settings = {name: deep_merge(settings.get(name, {}), overrides.get(name, {})) for name in services}
+            raise PipelineError(f"the simulator did not start; see {self.simulator.log_path}")
+        settings = demo_settings(scenario, self.out_dir, {"tvs": ready["tvs"], "robot": ready["robot"]})
+        pipeline.settings = {name: deep_merge(settings.get(name, {}), self.overrides.get(name, {}))
+                             for name in services}
         # the recording carries the run's configuration, so a replay redoes exactly this run
         pipeline.settings["archiver"] = deep_merge(pipeline.settings.get("archiver", {}), {
             "pipe_nominal_diameter_mm": scenario.pipe.nominal_diameter_mm,
-            "run_config": {"scenario": scenario_file.name, "seed": seed if seed is not None else scenario.sim.seed,
+            "run_config": {"scenario": self.scenario_file.name,
+                           "seed": self.seed if self.seed is not None else scenario.sim.seed,
                            "settings": {n: pipeline.settings[n] for n in services if n != "archiver"}}})
-        unknown = set(overrides) - set(services)
-        if unknown:
-            raise PipescanError(f"--set names unknown services: {sorted(unknown)}")
-        monitor = Monitor(pipeline.bus_config(), robot).start()
-        # every consumer first, the bridge (the source) last, so nothing is published unheard
+        self.monitor = Monitor(pipeline.bus_config(), self.robot).start()
         consumers = [s for s in services if s != "acquisition_bridge"]
         for name in consumers:
             pipeline.start_service(name)
-        monitor.wait_alive(consumers, 60, pipeline.check)
+        self.monitor.wait_alive(consumers, 60, pipeline.check)
         pipeline.start_service("acquisition_bridge")
+        return self.monitor
+
+    def check(self) -> None:
+        """Raise PipelineError naming the process that died."""
+        self.pipeline.check()
+        if not self.simulator.alive():
+            raise PipelineError(f"the simulator died (exit code {self.simulator.returncode}); "
+                                f"see {self.simulator.log_path}")
+
+    def stop(self) -> tuple[int | None, dict[str, int | None]]:
+        """(the simulator's exit code, each service's)"""
+        sim_code = self.simulator.stop(30)
+        return sim_code, self.pipeline.stop()
+
+
+def run_demo(scenario_path: str | None, seed: int | None, out_dir: Path, robot: str, timeout_s: float,
+             overrides: dict[str, dict[str, Any]], progress: Any) -> int:
+    from pipescan.commands.demo import clean_run_dir
+
+    scenario_file = Path(scenario_path) if scenario_path else DEFAULT_SCENARIO
+    run = LiveInspection(scenario_file, out_dir.resolve(), robot, seed, overrides)  # checks before clean-up
+    clean_run_dir(out_dir)
+    out_dir = run.out_dir
+    scenario = run.scenario
+    monitor: Monitor | None = None
+    exit_code = 1
+    failure = ""
+    sim_code: int | None = None
+    codes: dict[str, int | None] = {}
+    try:
+        monitor = run.start()
         deadline = time.monotonic() + timeout_s
         while True:
-            pipeline.check()
-            if not simulator.alive():
-                raise PipelineError(f"the simulator died (exit code {simulator.returncode}); see {simulator.log_path}")
+            run.check()
             snap = monitor.snapshot()
             progress.show(snap)
             st = snap["state"]
@@ -116,8 +155,7 @@ def run_demo(scenario_path: str | None, seed: int | None, out_dir: Path, robot: 
         progress.done()
         failure = str(exc)
     finally:
-        sim_code = simulator.stop(30)
-        codes = pipeline.stop()
+        sim_code, codes = run.stop()
         if monitor is not None:
             time.sleep(0.3)
     if sim_code not in (0, None) and not failure:

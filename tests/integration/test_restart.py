@@ -17,11 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from pipescan.config import deep_merge
-from pipescan.demo_run import demo_settings
-from pipescan.graph import load_graph
-from pipescan.launch import LocalPipeline, Monitor, PipelineError
-from pipescan.procs import ManagedProcess, pipescan_argv
+from pipescan.demo_run import LiveInspection
+from pipescan.launch import PipelineError
 from replay.digest import DERIVED, RAW, compare_digests, stream_digests
 from replay.recording import Recording
 
@@ -37,40 +34,17 @@ def log_events(path: Path) -> list[dict]:
 
 def inspection(out: Path, kill: str | None = None, kill_after_rings: int = 30, down_s: float = 1.0,
                timeout_s: float = 300.0) -> dict:
-    """One short inspection as the demo runs it; optionally `kill` is SIGKILLed once it has taken
-    `kill_after_rings` rings in, left down `down_s` (its inputs keep coming and are archived) and
-    started again. Returns what happened."""
-    from services.simulator.scenario import Scenario
-
-    scenario = Scenario.load(SHORT)
-    services = load_graph().topological_order()
-    pipeline = LocalPipeline(run_dir=out, robot="pig-01", services=services)
-    sim = ManagedProcess("simulator", pipescan_argv("simulate", "--scenario", str(SHORT), "--out", str(out),
-                                                    "--pty-dir", str(out / "dev"), "--rate", "max"),
-                         out / "logs" / "simulator.log", stdout_pipe=True)
-    monitor = None
+    """One short inspection as the demo runs it (pipescan.demo_run.LiveInspection); optionally
+    `kill` is SIGKILLed once it has taken `kill_after_rings` rings in, left down `down_s` (its
+    inputs keep coming and are archived) and started again. Returns what happened."""
+    run = LiveInspection(SHORT, out)
+    pipeline = run.pipeline
     events: dict = {"killed": None, "restarted": None}
     try:
-        pipeline.start_router()
-        sim.start()
-        ready = json.loads(sim.proc.stdout.readline() or "{}")
-        assert ready.get("event") == "ready", f"simulator did not start: {sim.log_path}"
-        settings = demo_settings(scenario, out, {"tvs": ready["tvs"], "robot": ready["robot"]})
-        pipeline.settings = {n: settings.get(n, {}) for n in services}
-        pipeline.settings["archiver"] = deep_merge(pipeline.settings.get("archiver", {}), {
-            "flush_interval_s": 0.2, "pipe_nominal_diameter_mm": scenario.pipe.nominal_diameter_mm,
-            "run_config": {"scenario": SHORT.name, "seed": scenario.sim.seed,
-                           "settings": {n: pipeline.settings[n] for n in services if n != "archiver"}}})
-        monitor = Monitor(pipeline.bus_config(), "pig-01").start()
-        consumers = [s for s in services if s != "acquisition_bridge"]
-        for name in consumers:
-            pipeline.start_service(name)
-        monitor.wait_alive(consumers, 60, pipeline.check)
-        pipeline.start_service("acquisition_bridge")
+        monitor = run.start()
         deadline = time.monotonic() + timeout_s
         while True:
-            pipeline.check()
-            assert sim.alive(), f"the simulator died: {sim.log_path}"
+            run.check()
             with monitor._lock:
                 state = monitor.state
                 health = monitor.health.get(kill) if kill else None
@@ -92,10 +66,9 @@ def inspection(out: Path, kill: str | None = None, kill_after_rings: int = 30, d
                 raise PipelineError(f"the inspection did not finish within {timeout_s:.0f} s")
             time.sleep(0.1)
     finally:
-        sim.stop(30)
-        events["exit_codes"] = pipeline.stop()
-        if monitor is not None:
-            monitor.close()
+        _, events["exit_codes"] = run.stop()
+        if run.monitor is not None:
+            run.monitor.close()
     return events
 
 
