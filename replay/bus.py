@@ -70,6 +70,7 @@ class BusSession:
         self.services = list(services)
         self.fed = list(fed)
         self.service_argv = service_argv
+        self.service_of: dict[str, str] = {}  # process name -> service it runs
         self.drain_timeout_s = drain_timeout_s
         self.endpoint = free_tcp_endpoint()
         self.logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="pipescan-replay-"))
@@ -100,10 +101,14 @@ class BusSession:
                 # sensors, which a recording replays as gaps in stamp order anyway).
                 "max_skew_s": 1e6}
 
-    def configure(self, name: str, settings: dict[str, Any], **extra: Any) -> Path:
+    def configure(self, name: str, settings: dict[str, Any], *, service: str | None = None, **extra: Any) -> Path:
+        """Write the configuration of process `name`: the service of that name, or `service` when
+        one service runs twice (a second archiver, `name` 'base-archiver'); `extra` are top-level
+        fields (health_period_s, instance, ...)."""
         path = self.logs / f"{name}.yaml"
         path.write_text(yaml.safe_dump(dict(self.common_config(), settings=settings, **extra)))
         self.configs[name] = path
+        self.service_of[name] = service or name
         return path
 
     # -- processes -------------------------------------------------------------------------------
@@ -123,7 +128,7 @@ class BusSession:
     def start(self, name: str) -> ServiceProcess:
         log = self.logs / f"{name}.log"
         with open(log, "ab") as out:
-            popen = subprocess.Popen(self.service_argv(name, self.configs[name]), stdout=out,
+            popen = subprocess.Popen(self.service_argv(self.service_of.get(name, name), self.configs[name]), stdout=out,
                                      stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
                                      start_new_session=True)
         self.procs[name] = ServiceProcess(name, popen, log)

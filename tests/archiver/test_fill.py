@@ -10,14 +10,10 @@ at the base archive's stop the gap is given up and counted. (A missing tail, ann
 producer's final health, is covered by tests/archiver/test_gaps.py.)
 """
 import json
-import os
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
-import yaml
 
 from replay.bus import BusSession
 from replay.digest import RAW
@@ -49,46 +45,36 @@ def test_base_archive_fetches_missing_ranges_from_the_robot_archive(tmp_path):
         session.configure("archiver", {"path": str(tmp_path / "robot.mcap"), "existing": "continue",
                                        "archive": "robot", "flush_interval_s": 0.2}, health_period_s=0.2)
         session.start("archiver")
-        base_cfg = tmp_path / "logs" / "base-archiver.yaml"
-        base_cfg.write_text(yaml.safe_dump(dict(
-            session.common_config(), health_period_s=0.2, drain_timeout_s=3,
-            settings={"path": str(tmp_path / "base.mcap"), "existing": "overwrite", "archive": "base",
-                      "fill_from": "robot", "fill_streams": ["raw/*"], "fill_retry_s": 0.1, "fill_max_attempts": 1000,
-                      "flush_interval_s": 0.2})))
-        with open(tmp_path / "logs" / "base-archiver.log", "ab") as log:
-            base = subprocess.Popen([sys.executable, "-m", "pipescan", "service", "archiver", "--config", str(base_cfg)],
-                                    stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
-                                    start_new_session=True)
-        try:
-            for name in ("robot", "base"):
-                assert ArchiveClient(session.bus.session, ROBOT, archive=name).available(wait_s=30), name
-            # the two archives answer for themselves only
-            robot_has = list(ArchiveClient(session.bus.session, ROBOT, archive="robot").query(["raw/battery"]))
-            assert len(robot_has) == counts["raw/battery"] - len(lost_everywhere)
-            assert list(ArchiveClient(session.bus.session, ROBOT, archive="base").query(["raw/battery"])) == []
-            for m in live:
-                session.publish(m)
-            session.finish_inputs()
-            # stop the robot only once the base has seen the battery gap it can never fill and said
-            # so on the bus (its filler token): a stop before that has nothing to wait for
-            _wait_for_gap_seen(tmp_path / "logs" / "base-archiver.log", "raw/battery")
-            filler = archive_filler_key(ROBOT, "robot", "base")
-            deadline = time.monotonic() + 30
-            while not any(r.ok is not None for r in session.bus.session.liveliness().get(filler, timeout=1.0)):
-                assert time.monotonic() < deadline, "the base archive never announced that it is filling"
-                time.sleep(0.1)
-            time.sleep(0.5)  # the robot archive's liveliness subscriber hears it too
-            robot = session.procs["archiver"].popen
-            robot.send_signal(signal.SIGTERM)
-            time.sleep(3.0)
-            assert robot.poll() is None  # drained, but the base archive still has a gap open
-            base.send_signal(signal.SIGTERM)
-            session.stop_all()
-            assert base.wait(timeout=60) == 0
-        finally:
-            if base.poll() is None:
-                base.kill()
-                base.wait()
+        session.configure("base-archiver", {
+            "path": str(tmp_path / "base.mcap"), "existing": "overwrite", "archive": "base", "fill_from": "robot",
+            "fill_streams": ["raw/*"], "fill_retry_s": 0.1, "fill_max_attempts": 1000, "flush_interval_s": 0.2},
+            service="archiver", health_period_s=0.2, drain_timeout_s=3)
+        base = session.start("base-archiver").popen
+        for name in ("robot", "base"):
+            assert ArchiveClient(session.bus.session, ROBOT, archive=name).available(wait_s=30), name
+        # the two archives answer for themselves only
+        robot_has = list(ArchiveClient(session.bus.session, ROBOT, archive="robot").query(["raw/battery"]))
+        assert len(robot_has) == counts["raw/battery"] - len(lost_everywhere)
+        assert list(ArchiveClient(session.bus.session, ROBOT, archive="base").query(["raw/battery"])) == []
+        for m in live:
+            session.publish(m)
+        session.finish_inputs()
+        # stop the robot only once the base has seen the battery gap it can never fill and said
+        # so on the bus (its filler token): a stop before that has nothing to wait for
+        _wait_for_gap_seen(tmp_path / "logs" / "base-archiver.log", "raw/battery")
+        filler = archive_filler_key(ROBOT, "robot", "base")
+        deadline = time.monotonic() + 30
+        while not any(r.ok is not None for r in session.bus.session.liveliness().get(filler, timeout=1.0)):
+            assert time.monotonic() < deadline, "the base archive never announced that it is filling"
+            time.sleep(0.1)
+        time.sleep(0.5)  # the robot archive's liveliness subscriber hears it too
+        robot = session.procs["archiver"].popen
+        robot.send_signal(signal.SIGTERM)
+        time.sleep(3.0)
+        assert robot.poll() is None  # drained, but the base archive still has a gap open
+        base.send_signal(signal.SIGTERM)
+        session.stop_all()  # both archivers exit 0
+        assert base.returncode == 0
 
     got: dict[str, list[int]] = {s: [] for s in RAW}
     for m in Recording(tmp_path / "base.mcap").iter_file_order(list(RAW)):

@@ -5,12 +5,10 @@ The two archivers run as the same service; their instance names (their archive n
 keep their liveliness tokens and health apart. Before, both went by `archiver`, and status showed one.
 """
 import json
-import os
 import subprocess
 import sys
 
 import pytest
-import yaml
 
 from replay.bus import BusSession
 from replay.digest import RAW
@@ -25,27 +23,19 @@ def test_status_lists_both_archivers_on_their_sides(tmp_path):
         session.configure("archiver", {"path": str(tmp_path / "robot.mcap"), "archive": "robot"},
                           health_period_s=0.2)
         session.start("archiver")
-        base_cfg = tmp_path / "logs" / "base-archiver.yaml"
-        base_cfg.write_text(yaml.safe_dump(dict(
-            session.common_config(), health_period_s=0.2, drain_timeout_s=3,
-            settings={"path": str(tmp_path / "base.mcap"), "archive": "base"})))
-        with open(tmp_path / "logs" / "base-archiver.log", "ab") as log:
-            base = subprocess.Popen([sys.executable, "-m", "pipescan", "service", "archiver", "--config", str(base_cfg)],
-                                    stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
-                                    start_new_session=True)
-        try:
-            for name in ("robot", "base"):
-                assert ArchiveClient(session.bus.session, ROBOT, archive=name).available(wait_s=30), name
-            out = subprocess.run([sys.executable, "-m", "pipescan", "status", "--connect", session.endpoint,
-                                  "--robot", ROBOT, "--listen-s", "1.5", "--json"],
-                                 capture_output=True, text=True, timeout=60)
-            assert out.returncode == 0, out.stderr
-            status = json.loads(out.stdout)
-            table = subprocess.run([sys.executable, "-m", "pipescan", "status", "--connect", session.endpoint,
-                                    "--robot", ROBOT, "--listen-s", "1.0"], capture_output=True, text=True, timeout=60)
-        finally:
-            base.terminate()
-            base.wait(timeout=30)
+        session.configure("base-archiver", {"path": str(tmp_path / "base.mcap"), "archive": "base"},
+                          service="archiver", health_period_s=0.2)
+        session.start("base-archiver")
+        for name in ("robot", "base"):
+            assert ArchiveClient(session.bus.session, ROBOT, archive=name).available(wait_s=30), name
+        out = subprocess.run([sys.executable, "-m", "pipescan", "status", "--connect", session.endpoint,
+                              "--robot", ROBOT, "--listen-s", "1.5", "--json"],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        status = json.loads(out.stdout)
+        table = subprocess.run([sys.executable, "-m", "pipescan", "status", "--connect", session.endpoint,
+                                "--robot", ROBOT, "--listen-s", "1.0"], capture_output=True, text=True, timeout=60)
+        session.stop_all()
     rows = {r["service"]: r for r in status["services"]}
     assert {"archiver.robot", "archiver.base"} <= set(rows), sorted(rows)
     assert "archiver" not in rows  # no shared row any more
