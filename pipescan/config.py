@@ -46,6 +46,18 @@ class ServiceConfig(BaseModel, Generic[S]):
     restore_archive: str = Field(
         "", pattern=r"^[A-Za-z0-9_-]*$", description="the archive to restore from: the name of a named "
         "archiver (its `archive` setting, e.g. 'robot'), or '' for the unnamed one")
+    fill_gaps: bool = Field(
+        False, description="a live input stream that skips sequence numbers (a link fault the bus's "
+        "recovery did not cover) has the missing messages fetched from an archive before it goes on")
+    fill_gaps_archive: str = Field(
+        "", pattern=r"^[A-Za-z0-9_-]*$", description="the archive those come from (the base station's "
+        "services: 'robot', the archive on the far side of the link)")
+    fill_gaps_streams: list[str] = Field(
+        default_factory=lambda: ["raw/*", "state/*", "cmd/*", "inspection/*"],
+        description="input stream patterns whose gaps are fetched (the streams the archive records)")
+    fill_gaps_wait_s: float = Field(
+        10.0, ge=0, description="how long one gap may hold its stream while the archive is asked "
+        "again (it may not have written the messages yet); then the gap is counted and logged")
     settings: S
 
 

@@ -160,6 +160,9 @@ class CoreHost:
         self.newest_in_ns = 0
         self.watermark_ns = 0
         self.outputs_allowed = set(spec.outputs)
+        # (stream, last seq in, the seq that arrived): fetch what lies between and deliver it
+        # (ServiceNode binds it to an archive; in process and in replays nothing is missing)
+        self.fill_gap: Callable[[str, int, int], None] | None = None
 
     # -- inputs --------------------------------------------------------------------------------
     def deliver_bytes(self, key: str, stream: str, payload: bytes) -> None:
@@ -176,8 +179,15 @@ class CoreHost:
             if message.seq <= prev:
                 self.reject("duplicate", key=key or stream, detail=f"seq {message.seq} after {prev}")
                 return
-            self.count(self.rejected, "gap")
-            self.log.warning("sequence_gap", key=key or stream, expected=prev + 1, got=message.seq)
+            if self.fill_gap is not None:
+                self.fill_gap(stream, prev, message.seq)  # delivers what it finds, in order
+                prev = self.last_seq_in.get(stream, prev)
+            if message.seq <= prev:  # the message itself came back with the fetched ones
+                self.reject("duplicate", key=key or stream, detail=f"seq {message.seq} after {prev}")
+                return
+            if message.seq != prev + 1:
+                self.count(self.rejected, "gap")
+                self.log.warning("sequence_gap", key=key or stream, expected=prev + 1, got=message.seq)
         self.last_seq_in[stream] = message.seq
         if message.stamp_ns > self.newest_in_ns:
             self.newest_in_ns = message.stamp_ns
@@ -314,6 +324,7 @@ class ServiceNode:
         self._status_lock = threading.Lock()
         self.bus: Bus | None = None
         self.host: CoreHost | None = None
+        self.gap_filler: Any = None  # replay.restore.LiveGapFiller, with config fill_gaps
         self.restorer: Any = None
 
     # -- hooks for services with their own I/O (bridge, archiver) ------------------------------
@@ -374,6 +385,8 @@ class ServiceNode:
     def health(self, state: str | None = None) -> Health:
         fields = self.host.health_fields() if self.host else {}
         fields.update(self.extra_health())
+        if self.gap_filler is not None:
+            fields["counters"] = dict(fields.get("counters", {}), gap_fill=self.gap_filler.stats())
         stamp = self.host.watermark_ns if self.host else 0
         return Health(stamp_ns=stamp, service=self.instance_name, state=state or self.state,
                       uptime_s=round(time.monotonic() - self.started_wall, 3), **fields)
@@ -439,6 +452,11 @@ class ServiceNode:
             health_pub = bus.health_publisher(self.instance_name)
             self.host = CoreHost(self.spec, self.core or _NoCore(self.spec.name), self.publish, self.log,
                                  int(self.config.max_skew_s * 1e9))
+            if self.config.fill_gaps:
+                from replay.restore import LiveGapFiller
+
+                self.gap_filler = LiveGapFiller(self)
+                self.host.fill_gap = self.gap_filler.fill
             if self.spec.consumes_everything:
                 bus.subscribe_all(self._enqueue)
             else:

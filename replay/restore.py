@@ -20,6 +20,7 @@ from the log the same way. Sources (services with serial devices) and the archiv
 """
 from __future__ import annotations
 
+import fnmatch
 import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -166,3 +167,70 @@ class ArchiveRestorer:
         if host.last_seq_in.get(stream, -1) < to_seq:
             self.node.log.warning("restore_gap_left", stream=stream, missing_from=host.last_seq_in.get(stream, -1) + 1,
                                   missing_to=to_seq)
+
+
+class LiveGapFiller:
+    """Mid-run gaps, live: an input stream whose next message skips sequence numbers (a link fault
+    longer than the bus's own recovery covers, on the base station's side of a robot link) has
+    the missing messages fetched from an archive (config `fill_gaps_archive`: the robot's) and
+    delivered, in order, before the message that showed the gap. The archive may not have written
+    them yet, so it is asked again for up to `fill_gaps_wait_s`; what it still lacks then is a gap,
+    counted and logged as before. The service's main thread waits meanwhile: its inputs must go
+    to the core in order, and a stream that skips is useless to it until the hole is filled."""
+
+    def __init__(self, node: "ServiceNode") -> None:
+        assert node.bus is not None and node.host is not None
+        self.node = node
+        cfg = node.config
+        self.client = ArchiveClient(node.bus.session, cfg.robot, timeout_s=max(1.0, cfg.fill_gaps_wait_s),
+                                    archive=cfg.fill_gaps_archive)
+        self.patterns = list(cfg.fill_gaps_streams)
+        self.wait_s = cfg.fill_gaps_wait_s
+        self.gaps_seen = 0
+        self.recovered = 0
+        self.missing_left = 0
+        self._filling = False
+
+    def tracks(self, stream: str) -> bool:
+        return any(fnmatch.fnmatchcase(stream, p) for p in self.patterns)
+
+    def fill(self, stream: str, last_seq: int, arrived_seq: int) -> None:
+        if not self.tracks(stream) or self._filling:
+            return  # a hole in what the archive returned is the archive's too: not asked again
+        self._filling = True
+        try:
+            self._fill(stream, last_seq, arrived_seq)
+        finally:
+            self._filling = False
+
+    def _fill(self, stream: str, last_seq: int, arrived_seq: int) -> None:
+        host, log = self.node.host, self.node.log
+        assert host is not None
+        self.gaps_seen += 1
+        t0 = time.monotonic()
+        deadline = t0 + self.wait_s
+        robot = self.node.config.robot
+        got = 0
+        while True:
+            after = host.last_seq_in.get(stream, last_seq)
+            try:
+                for s, data in self.client.query([stream], after_seq=after, to_seq=arrived_seq - 1):
+                    if s == stream:
+                        host.deliver_bytes(data_key(robot, s), s, data)
+                        got += 1
+            except ArchiveError as exc:
+                log.warning("gap_fetch_failed", stream=stream, error=str(exc))
+            if host.last_seq_in.get(stream, last_seq) >= arrived_seq - 1 or time.monotonic() >= deadline:
+                break
+            time.sleep(0.2)  # not archived yet, or the archive is out of reach
+        now_last = host.last_seq_in.get(stream, last_seq)
+        self.recovered += got
+        left = max(0, arrived_seq - 1 - now_last)
+        self.missing_left += left
+        (log.warning if left else log.info)(
+            "gap_filled" if not left else "gap_left", stream=stream, after_seq=last_seq, to_seq=arrived_seq - 1,
+            recovered=got, missing=left, archive=self.node.config.fill_gaps_archive,
+            seconds=round(time.monotonic() - t0, 3))
+
+    def stats(self) -> dict[str, int]:
+        return {"gaps_seen": self.gaps_seen, "recovered": self.recovered, "missing_left": self.missing_left}

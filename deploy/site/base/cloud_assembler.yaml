@@ -11,5 +11,7 @@ bus:
     cache_samples: 20000
 health_period_s: 1.0
 restore_archive: base            # state from the log: this side's own archive
+fill_gaps: true                  # a hole the link's recovery left (a partition past the cache)
+fill_gaps_archive: robot         # ... is fetched from the robot's archive before the stream goes on
 drain_timeout_s: 10.0
 settings: {}                      # the service's own settings; defaults from services/cloud_assembler/config.py
