@@ -73,10 +73,16 @@ def test_rejects_are_counted_and_not_written_and_history_is_served(tmp_path):
             if i == 10:
                 raw.put(data_key(ROBOT, "raw/battery"), b"{not json")
                 raw.put(data_key(ROBOT, "raw/imu"), encode(inspection_battery()))  # wrong schema
-        time.sleep(1.0)
         client = ArchiveClient(session.bus.session, ROBOT, timeout_s=20)
         assert client.available()
         imu = [m for m in messages if m.topic == "raw/imu"]
+        last_tvs = [m for m in messages if m.topic == "raw/tvs"][-1]
+        # the archiver has taken everything in once it has the last of each queried stream (on a
+        # busy machine that can take longer than any fixed pause)
+        deadline = time.monotonic() + 30
+        while client.last(["raw/imu", "raw/tvs"]) != {"raw/imu": imu[-1].data, "raw/tvs": last_tvs.data}:
+            assert time.monotonic() < deadline, "the archiver did not take every message in"
+            time.sleep(0.1)
         got = list(client.query(["raw/imu"]))
         assert [d for _, d in got] == [m.data for m in imu]
         window = list(client.query(["raw/imu"], from_ns=imu[10].stamp_ns, to_ns=imu[20].stamp_ns))

@@ -62,7 +62,7 @@ def test_malformed_messages_are_rejected_counted_and_logged(pipeline):
         with Bus(p.bus_config(), ROBOT) as bus:
             key = f"pipescan/{ROBOT}/raw/imu"
             pub = bus.session.declare_publisher(key)
-            time.sleep(0.5)
+            wait_for(lambda: pub.matching_status.matching)  # the service's subscription has reached us
             good = json.loads(encode(imu(1_000)))
             pub.put(b"{this is not json")
             pub.put(json.dumps(dict(good, schema_name="pipescan.raw.Battery")).encode())
@@ -94,12 +94,12 @@ def test_sigterm_drains_in_graph_order_with_nothing_lost(pipeline, tmp_path):
         mon.wait_alive(services, 30, p.check)
         with Bus(p.bus_config(), ROBOT) as bus:
             pub_i, pub_e = bus.publisher("raw/imu"), bus.publisher("raw/encoders")
-            time.sleep(0.5)
+            wait_for(lambda: pub_i.has_matching_subscribers() and pub_e.has_matching_subscribers())
             for i in range(200):
                 pub_i.put(imu(i * 20_000_000))
                 if i % 2 == 0:
                     pub_e.put(enc(i * 20_000_000))
-            time.sleep(0.5)
+            time.sleep(1.5)  # in flight on loopback: a stop drains the inbox, not the network
         codes = p.stop(30)
         assert codes["pose_estimator"] == 0 and codes["archiver"] == 0
         final = wait_for(lambda: (h := mon.health.get("pose_estimator")) and h.state == "stopped" and h)
