@@ -175,19 +175,15 @@ class CoreHost:
 
     def deliver(self, stream: str, message: Message, key: str = "") -> None:
         prev = self.last_seq_in.get(stream)
+        if prev is not None and message.seq > prev + 1 and self.fill_gap is not None:
+            self.fill_gap(stream, prev, message.seq)  # delivers what it finds, in order
+            prev = self.last_seq_in.get(stream, prev)
         if prev is not None and message.seq != prev + 1:
-            if message.seq <= prev:
+            if message.seq <= prev:  # (also: the message itself came back with the fetched ones)
                 self.reject("duplicate", key=key or stream, detail=f"seq {message.seq} after {prev}")
                 return
-            if self.fill_gap is not None:
-                self.fill_gap(stream, prev, message.seq)  # delivers what it finds, in order
-                prev = self.last_seq_in.get(stream, prev)
-            if message.seq <= prev:  # the message itself came back with the fetched ones
-                self.reject("duplicate", key=key or stream, detail=f"seq {message.seq} after {prev}")
-                return
-            if message.seq != prev + 1:
-                self.count(self.rejected, "gap")
-                self.log.warning("sequence_gap", key=key or stream, expected=prev + 1, got=message.seq)
+            self.count(self.rejected, "gap")
+            self.log.warning("sequence_gap", key=key or stream, expected=prev + 1, got=message.seq)
         self.last_seq_in[stream] = message.seq
         if message.stamp_ns > self.newest_in_ns:
             self.newest_in_ns = message.stamp_ns

@@ -151,22 +151,32 @@ class ArchiveRestorer:
     def _fill_gap(self, stream: str, after_seq: int, to_seq: int) -> None:
         host = self.node.host
         assert host is not None
-        deadline = time.monotonic() + GAP_RETRY_S
-        robot = self.node.config.robot
-        while True:
-            try:
-                for s, data in self.client.query([stream], after_seq=host.last_seq_in.get(stream, after_seq),
-                                                 to_seq=to_seq):
-                    host.deliver_bytes(data_key(robot, s), s, data)
-                    self.stats.gaps_filled += 1
-            except ArchiveError as exc:
-                self.node.log.warning("restore_gap_query_failed", stream=stream, error=str(exc))
-            if host.last_seq_in.get(stream, -1) >= to_seq or time.monotonic() > deadline:
-                break
-            time.sleep(0.1)  # the archiver may not have written them yet
+        self.stats.gaps_filled += fetch_missing(self.client, host, self.node.config.robot, stream, after_seq, to_seq,
+                                                GAP_RETRY_S, 0.1, self.node.log, "restore_gap_query_failed")
         if host.last_seq_in.get(stream, -1) < to_seq:
             self.node.log.warning("restore_gap_left", stream=stream, missing_from=host.last_seq_in.get(stream, -1) + 1,
                                   missing_to=to_seq)
+
+
+def fetch_missing(client: ArchiveClient, host, robot: str, stream: str, after_seq: int, to_seq: int,
+                  wait_s: float, pause_s: float, log, failed_event: str) -> int:
+    """Ask the archive for `stream` after the last seq `host` has (`after_seq` if none) up to
+    `to_seq`, and deliver what comes through `host`, in order; ask again every `pause_s` (the
+    archiver may not have written them yet, or is out of reach) until `to_seq` is in or `wait_s`
+    has passed. A failed query is logged as `failed_event`. Returns the messages delivered."""
+    deadline = time.monotonic() + wait_s
+    got = 0
+    while True:
+        try:
+            for s, data in client.query([stream], after_seq=host.last_seq_in.get(stream, after_seq), to_seq=to_seq):
+                if s == stream:
+                    host.deliver_bytes(data_key(robot, s), s, data)
+                    got += 1
+        except ArchiveError as exc:
+            log.warning(failed_event, stream=stream, error=str(exc))
+        if host.last_seq_in.get(stream, after_seq) >= to_seq or time.monotonic() >= deadline:
+            return got
+        time.sleep(pause_s)
 
 
 class LiveGapFiller:
@@ -208,24 +218,10 @@ class LiveGapFiller:
         assert host is not None
         self.gaps_seen += 1
         t0 = time.monotonic()
-        deadline = t0 + self.wait_s
-        robot = self.node.config.robot
-        got = 0
-        while True:
-            after = host.last_seq_in.get(stream, last_seq)
-            try:
-                for s, data in self.client.query([stream], after_seq=after, to_seq=arrived_seq - 1):
-                    if s == stream:
-                        host.deliver_bytes(data_key(robot, s), s, data)
-                        got += 1
-            except ArchiveError as exc:
-                log.warning("gap_fetch_failed", stream=stream, error=str(exc))
-            if host.last_seq_in.get(stream, last_seq) >= arrived_seq - 1 or time.monotonic() >= deadline:
-                break
-            time.sleep(0.2)  # not archived yet, or the archive is out of reach
-        now_last = host.last_seq_in.get(stream, last_seq)
+        got = fetch_missing(self.client, host, self.node.config.robot, stream, last_seq, arrived_seq - 1,
+                            self.wait_s, 0.2, log, "gap_fetch_failed")
         self.recovered += got
-        left = max(0, arrived_seq - 1 - now_last)
+        left = max(0, arrived_seq - 1 - host.last_seq_in.get(stream, last_seq))
         self.missing_left += left
         (log.warning if left else log.info)(
             "gap_filled" if not left else "gap_left", stream=stream, after_seq=last_seq, to_seq=arrived_seq - 1,

@@ -34,6 +34,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def service_of(name: str) -> str:
+    """The graph service a health or liveliness name belongs to (`archiver.robot`: `archiver`)."""
+    return name.partition(".")[0]
+
+
 def side_of(name: str) -> str:
     """Where a service runs: its side in the graph; an instance named after a side
     (`archiver.robot`, `archiver.base`) runs there; '?' for names the graph does not know."""
@@ -46,7 +51,7 @@ def side_of(name: str) -> str:
 
 def seen_alive(rows: list[dict], service: str) -> bool:
     """A graph service is up if it, or any instance of it, is alive."""
-    return any(r["alive"] and r["service"].partition(".")[0] == service for r in rows)
+    return any(r["alive"] and service_of(r["service"]) == service for r in rows)
 
 
 class StatusCollector:
@@ -100,7 +105,7 @@ def table(rows: list[dict], expected: dict[str, str]) -> str:
     lines = [" | ".join(head), " | ".join("-" * len(h) for h in head)]
     seen = set()
     for r in rows:
-        seen.add(r["service"].partition(".")[0])
+        seen.add(service_of(r["service"]))
         mark = "~" if r["rate_kind"] == "average" else ""
         cells = [r["service"], r["side"], "yes" if r["alive"] else "NO", r["state"] or "-",
                  "-" if r["uptime_s"] is None else f"{r['uptime_s']:.0f}",

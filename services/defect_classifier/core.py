@@ -142,7 +142,7 @@ class BlockJob(Protocol):
 
 
 class BlockRunner(Protocol):
-    """Evaluates blocks elsewhere (the offline analysis's worker processes)."""
+    """Evaluates blocks elsewhere (the offline analysis's worker threads, pipescan/analysis/parallel.py)."""
 
     def submit(self, rings: list["RingRecord"]) -> BlockJob: ...
 
